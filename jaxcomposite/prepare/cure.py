@@ -1,0 +1,315 @@
+"""Curing: matrix springs between periodic Voronoi neighbours (SPEC §1, §4 step 4).
+
+At the curing moment every pair of particles whose Voronoi cells share a face (a ridge of
+positive (d-1)-measure) -- equivalently, an edge of the Delaunay triangulation -- is joined
+by a spring of rest length equal to its current distance (paper: "springs between particles
+that were originally Voronoi neighbours"). The tessellation is the ordinary (unweighted)
+Voronoi tessellation of the *periodic* point set {r_i + cell @ n : n in Z^d} (Okabe, Boots,
+Sugihara & Chiu, *Spatial Tessellations*, 2nd ed., Wiley 2000, ch. 2-3, periodic case §2.4).
+
+Method (host-side NumPy/SciPy, not traced by JAX):
+
+1. Lattice reduction (LLL, Lenstra-Lenstra-Lovasz 1982; Gauss-Lagrange in 2D) of the cell
+   basis, so that strongly sheared cells (simple shear Gamma ~ 1 or more) are treated with a
+   compact basis. The lattice, hence the periodic point set, is unchanged.
+2. Fractional wrap in the reduced basis, then replication of the points into a padding shell
+   of real-space width ``pad`` around the reduced cell (slabs bounded by the cell faces).
+3. ``scipy.spatial.Delaunay`` (Qhull) of the padded set.
+4. Certification: every simplex touching an original point must have its circumsphere inside
+   the padded region (then it is empty w.r.t. the whole periodic set, i.e. a true periodic
+   Delaunay simplex) and no original point may be a hull vertex; otherwise ``pad`` grows and
+   the triangulation is redone. Hence the result does not depend on a guessed cut-off.
+5. Edges are mapped back to (i, j, lattice shift); the pair must be the unique minimum image
+   (|r_ij| < lambda_1/2, lambda_1 the shortest lattice vector, >= the smallest cell height),
+   otherwise a ValueError says the cell is too small.
+
+Degeneracies: for exactly co-circular (co-spherical) points, e.g. a perfect lattice, the
+Delaunay triangulation is not unique and Qhull breaks the tie arbitrarily (and possibly
+differently in different periodic images, so both diagonals of a co-circular quad can
+appear). Such pairs have Voronoi cells touching in a point/segment only. Generic (e.g.
+jammed, disordered) configurations are unaffected.
+
+Not implemented: the radical (Laguerre, power) tessellation weighted by diameters.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial import Delaunay
+
+__all__ = [
+    "reduce_lattice",
+    "min_image_displacements",
+    "voronoi_neighbors",
+    "spring_rest_lengths",
+    "cure",
+]
+
+
+def _check_inputs(positions, cell):
+    pos = np.asarray(positions, dtype=np.float64)
+    if pos.ndim != 2 or pos.shape[1] not in (2, 3):
+        raise ValueError(f"positions: expected shape (N, d) with d in {{2, 3}}, got {pos.shape}")
+    d = pos.shape[1]
+    c = np.asarray(cell, dtype=np.float64)
+    if c.shape != (d, d):
+        raise ValueError(f"cell: expected shape ({d}, {d}) to match positions, got {c.shape}")
+    if not np.all(np.isfinite(pos)):
+        raise ValueError("positions: contains NaN or infinite values")
+    if not np.all(np.isfinite(c)):
+        raise ValueError("cell: contains NaN or infinite values")
+    scale = np.prod(np.linalg.norm(c, axis=0))
+    det = np.linalg.det(c)
+    if scale == 0 or not abs(det) > 1e-12 * scale:
+        raise ValueError(f"cell: singular lattice matrix (det = {det:.3g}); need |det| > 0")
+    return pos, c
+
+
+def reduce_lattice(cell, delta: float = 0.99):
+    """LLL-reduce a lattice basis given as columns.
+
+    Args:
+      cell: ``(d, d)`` lattice vectors as columns (length units).
+      delta: Lovasz parameter in (1/4, 1).
+
+    Returns:
+      ``(reduced, U)``: ``reduced = cell @ U`` with ``U`` a ``(d, d)`` unimodular int64
+      matrix; ``reduced`` spans the same lattice with short, nearly orthogonal columns.
+    """
+    b = np.array(cell, dtype=np.float64)
+    d = b.shape[1]
+    u = np.eye(d, dtype=np.int64)
+
+    def gso(b):
+        bs = b.copy()
+        mu = np.zeros((d, d))
+        for i in range(d):
+            for j in range(i):
+                mu[i, j] = b[:, i] @ bs[:, j] / (bs[:, j] @ bs[:, j])
+                bs[:, i] -= mu[i, j] * bs[:, j]
+        return bs, mu
+
+    k, it = 1, 0
+    while k < d:
+        it += 1
+        if it > 10000:  # pragma: no cover - LLL terminates for delta < 1
+            raise RuntimeError("cell: lattice reduction did not converge")
+        for j in range(k - 1, -1, -1):
+            _, mu = gso(b)
+            q = int(np.rint(mu[k, j]))
+            if q:
+                b[:, k] -= q * b[:, j]
+                u[:, k] -= q * u[:, j]
+        bs, mu = gso(b)
+        if bs[:, k] @ bs[:, k] >= (delta - mu[k, k - 1] ** 2) * (bs[:, k - 1] @ bs[:, k - 1]):
+            k += 1
+        else:
+            b[:, [k - 1, k]] = b[:, [k, k - 1]]
+            u[:, [k - 1, k]] = u[:, [k, k - 1]]
+            k = max(k - 1, 1)
+    return b, u
+
+
+def _heights(b):
+    """Cell heights: distances between opposite faces, h_a = 1 / |row a of b^-1|."""
+    return 1.0 / np.linalg.norm(np.linalg.inv(b), axis=1)
+
+
+def _shortest_vector_length(b):
+    """lambda_1 of a reduced basis by enumeration of coefficients in {-2..2}^d."""
+    d = b.shape[1]
+    ns = np.array([n for n in itertools.product(range(-2, 3), repeat=d) if any(n)])
+    return float(np.min(np.linalg.norm(ns @ b.T, axis=1)))
+
+
+def _min_image(delta, b):
+    """Exact minimum images of displacement rows ``delta`` (M, d) in lattice basis ``b``."""
+    binv = np.linalg.inv(b)
+    s = delta @ binv.T
+    s -= np.rint(s)
+    v = s @ b.T
+    if len(v) == 0:
+        return v
+    # any better image v + b n has |b n| <= 2|v|, hence |n_a| <= 2 |v| / h_a
+    kmax = np.floor(2.0 * np.max(np.linalg.norm(v, axis=1)) / _heights(b)).astype(int)
+    ranges = [range(-k, k + 1) for k in kmax]
+    shifts = np.array(list(itertools.product(*ranges)), dtype=np.float64) @ b.T
+    best = v.copy()
+    best_n2 = np.einsum("ij,ij->i", v, v)
+    for t in shifts:
+        w = v + t
+        w2 = np.einsum("ij,ij->i", w, w)
+        better = w2 < best_n2 * (1 - 1e-14)
+        best[better], best_n2[better] = w[better], w2[better]
+    return best
+
+
+def min_image_displacements(positions, cell, pairs):
+    """Minimum-image displacement vectors ``r_j - r_i`` for index pairs.
+
+    Exact for any (strongly sheared) cell: displacements are rounded in an LLL-reduced
+    basis and then improved by enumerating all lattice shifts that could shorten them.
+
+    Args:
+      positions: ``(N, d)`` real-space positions (wrapped or not).
+      cell: ``(d, d)`` lattice vectors as columns.
+      pairs: ``(M, 2)`` integer indices ``(i, j)``.
+
+    Returns:
+      ``(M, d)`` float64 array of the shortest vectors ``r_j - r_i + cell @ n``, n in Z^d.
+    """
+    pos, c = _check_inputs(positions, cell)
+    p = np.asarray(pairs)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"pairs: expected shape (M, 2), got {p.shape}")
+    p = p.astype(np.int64)
+    if p.size and (p.min() < 0 or p.max() >= len(pos)):
+        raise ValueError(f"pairs: indices must lie in [0, {len(pos) - 1}]")
+    b, _ = reduce_lattice(c)
+    return _min_image(pos[p[:, 1]] - pos[p[:, 0]], b)
+
+
+def spring_rest_lengths(positions, cell, springs):
+    """Minimum-image distances ``|r_j - r_i|`` of the springs, ``(M,)`` float64 (length)."""
+    return np.linalg.norm(min_image_displacements(positions, cell, springs), axis=1)
+
+
+def _circumballs(x):
+    """Circumcentres and radii of simplices ``x`` (S, d+1, d); min-norm for flat ones."""
+    a = x[:, 1:, :] - x[:, :1, :]
+    rhs = 0.5 * np.einsum("skd,skd->sk", a, a)
+    cen = np.einsum("sij,sj->si", np.linalg.pinv(a), rhs)
+    return x[:, 0, :] + cen, np.linalg.norm(cen, axis=1)
+
+
+def voronoi_neighbors(positions, cell, *, max_tries: int = 8) -> np.ndarray:
+    """Voronoi neighbours (Delaunay edges) of a periodic point set.
+
+    Args:
+      positions: ``(N, d)`` real-space positions, d in {2, 3}, wrapped or not.
+      cell: ``(d, d)`` lattice vectors as columns (any non-singular, sheared basis).
+      max_tries: number of padding enlargements before giving up.
+
+    Returns:
+      ``(M, 2)`` int64 pairs ``i < j``, unique, sorted lexicographically: the pairs whose
+      periodic Voronoi cells share a face (Okabe et al. 2000). For generic 2D input
+      M = 3N exactly (Euler, torus); in 3D Poisson points give 2M/N ~ 15.54.
+
+    Raises:
+      ValueError: bad shapes / non-finite input / singular cell, coincident points, or a cell
+        too small for a unique minimum image of every neighbour pair
+        (need |r_ij| < lambda_1 / 2; lambda_1 >= smallest cell height).
+    """
+    pos, c = _check_inputs(positions, cell)
+    n, d = pos.shape
+    if n < 2:
+        raise ValueError(f"positions: need N >= 2 points, got N = {n}")
+    b, _ = reduce_lattice(c)
+    binv = np.linalg.inv(b)
+    s = pos @ binv.T
+    s -= np.floor(s)
+    s[s >= 1.0] = 0.0
+    h = _heights(b)
+    vol = abs(np.linalg.det(b))
+    pad = 2.0 * (vol / n) ** (1.0 / d)
+    for _ in range(max_tries):
+        f = pad / h
+        ranges = [range(-int(np.ceil(fa)), int(np.ceil(fa)) + 1) for fa in f]
+        shifts = np.array(list(itertools.product(*ranges)), dtype=np.int64)
+        shifts = shifts[np.argsort(np.abs(shifts).sum(1), kind="stable")]  # zero shift first
+        idx, sh = [], []
+        for t in shifts:
+            st = s + t
+            keep = np.nonzero(np.all((st >= -f) & (st <= 1.0 + f), axis=1))[0]
+            idx.append(keep)
+            sh.append(np.broadcast_to(t, (len(keep), d)))
+        idx = np.concatenate(idx)
+        sh = np.concatenate(sh)
+        xs = (s[idx] + sh) @ b.T
+        tri = Delaunay(xs)
+        simp = tri.simplices
+        orig = np.all(sh == 0, axis=1)  # the first n padded points are the originals
+        touch = orig[simp].any(axis=1)
+        simp = simp[touch]
+        cen, rad = _circumballs(xs[simp])
+        sc = cen @ binv.T
+        margin = np.min(np.concatenate([(sc + f) * h, (1.0 + f - sc) * h], axis=1), axis=1)
+        on_hull = np.isin(np.nonzero(orig)[0], tri.convex_hull.ravel()).any()
+        if np.all(margin >= rad * (1 + 1e-9)) and not on_hull:
+            break
+        need = np.max(rad - margin) if len(rad) else pad
+        pad = max(1.5 * pad, pad + 1.1 * need) if np.isfinite(need) else 2.0 * pad
+    else:
+        raise RuntimeError(
+            f"voronoi_neighbors: padding not certified after {max_tries} tries (pad = {pad:.3g})"
+        )
+    used = np.zeros(len(xs), bool)
+    used[tri.simplices.ravel()] = True
+    if not used[:n].all() or len(tri.coplanar):
+        raise ValueError("positions: coincident (duplicate) points; Voronoi cells undefined")
+    # edges of certified simplices with at least one original endpoint
+    cols = np.array(list(itertools.combinations(range(d + 1), 2)))
+    e = simp[:, cols].reshape(-1, 2)
+    e = e[orig[e].any(axis=1)]
+    i, j = idx[e[:, 0]], idx[e[:, 1]]
+    t = sh[e[:, 1]] - sh[e[:, 0]]  # j-image shift relative to i
+    swap = i > j
+    i, j = np.where(swap, j, i), np.where(swap, i, j)
+    t = np.where(swap[:, None], -t, t)
+    if np.any(i == j):
+        raise ValueError(
+            "cell: too small -- a point is its own Voronoi neighbour through a periodic image; "
+            "need at least a few points per cell height"
+        )
+    trip = np.unique(np.concatenate([i[:, None], j[:, None], t], axis=1), axis=0)
+    pairs = np.unique(trip[:, :2], axis=0)
+    vec = (s[trip[:, 1]] + trip[:, 2:] - s[trip[:, 0]]) @ b.T
+    lam1 = _shortest_vector_length(b)
+    length = np.linalg.norm(vec, axis=1)
+    if len(pairs) != len(trip) or np.any(2.0 * length >= lam1):
+        raise ValueError(
+            f"cell: too small for a unique minimum image of every Voronoi pair (longest "
+            f"neighbour distance {length.max():.4g} >= lambda_1/2 = {lam1 / 2:.4g}, half the "
+            f"shortest lattice vector); use a larger cell / more particles"
+        )
+    return pairs.astype(np.int64)
+
+
+def cure(state, kappa_m):
+    """Cure the matrix: springs between current Voronoi neighbours (SPEC §4 step 4).
+
+    Args:
+      state: a :class:`jaxcomposite.State`; its positions and cell define the tessellation.
+      kappa_m: matrix stiffness eps_m / eps_p (dimensionless), finite and >= 0.
+
+    Returns:
+      ``state._replace(springs, rest_lengths, kappa_m, spring_weights)`` with springs
+      ``(M, 2)`` int64 (pairs i < j of :func:`voronoi_neighbors`), rest lengths ``(M,)`` =
+      current minimum-image distances l_ij (length units), ``kappa_m`` float64 scalar and
+      unit ``spring_weights``. ``kappa_m == 0`` gives M = 0 (particles only).
+
+    Note: springs are stored as index pairs; energy code applies the minimum image, which is
+    unique at curing (checked) -- keep the cell large compared with l_ij under deformation.
+    """
+    try:
+        k = float(np.asarray(kappa_m, dtype=np.float64))
+    except (TypeError, ValueError):
+        raise ValueError(f"kappa_m: must be a finite real scalar >= 0, got {kappa_m!r}") from None
+    if not np.isfinite(k) or k < 0:
+        raise ValueError(f"kappa_m: must be finite and >= 0, got {kappa_m!r}")
+    pos, c = np.asarray(state.positions), np.asarray(state.cell)
+    if k == 0.0:
+        sp = np.zeros((0, 2), np.int64)
+        rl = np.zeros((0,), np.float64)
+    else:
+        sp = voronoi_neighbors(pos, c)
+        rl = spring_rest_lengths(pos, c, sp)
+    return state._replace(
+        springs=jnp.asarray(sp, dtype=jnp.int64),
+        rest_lengths=jnp.asarray(rl, dtype=jnp.float64),
+        kappa_m=jnp.asarray(k, dtype=jnp.float64),
+        spring_weights=jnp.ones((sp.shape[0],), dtype=jnp.float64),
+    )
