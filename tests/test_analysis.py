@@ -1,0 +1,203 @@
+"""Tests of jaxcomposite.analysis on synthetic curves with planted exponents."""
+
+import numpy as np
+import pytest
+
+from jaxcomposite import analysis as an
+
+
+def synth(G0=1e-6, tc=1e-7, tx=1e-5, n=141, noise=0.02, seed=0, lo=-10, hi=-3):
+    """Plateau G0 below tc, G ~ tau^(3/2) up to tx, then tau^(2/3); lognormal noise."""
+    rng = np.random.default_rng(seed)
+    tau = np.logspace(lo, hi, n)
+    G = np.where(tau < tc, G0, G0 * (tau / tc) ** 1.5)
+    Gx = G0 * (tx / tc) ** 1.5
+    G = np.where(tau < tx, G, Gx * (tau / tx) ** (2 / 3))
+    return tau, G * np.exp(noise * rng.standard_normal(n))
+
+
+def test_normalisation_and_units():
+    assert an.G_P == pytest.approx(0.975)
+    assert an.normalise(0.975) == pytest.approx(1.0)
+    assert an.normalise(1.0, nu_p=0.5) == pytest.approx(1 / 0.75)
+    # G_p = (1 - nu) E*_p; E* = 2.3 GPa -> G_p = 1.495 GPa
+    assert an.to_physical(2.0, E_star_p=2.3e9) == pytest.approx(2 * 0.65 * 2.3e9)
+    assert an.to_physical(1e-6, G_p_physical=1.6e9) == pytest.approx(1.6e3)
+    with pytest.raises(ValueError):
+        an.to_physical(1.0)
+
+
+def test_local_slopes_exact_and_robust():
+    tau = np.logspace(-6, -2, 30)
+    t, s = an.local_slopes(tau, 2 * tau**0.75)
+    np.testing.assert_allclose(s, 0.75, atol=1e-10)
+    # shuffled, duplicated, with unjammed zeros and NaNs
+    rng = np.random.default_rng(1)
+    tt = np.concatenate([tau, tau[:5], [0.0, 0.0, np.nan]])
+    GG = np.concatenate([2 * tau**0.75, 2 * tau[:5] ** 0.75, [1.0, 0.0, 1.0]])
+    p = rng.permutation(tt.size)
+    t2, s2 = an.local_slopes(tt[p], GG[p])
+    assert t2.size == tau.size and np.all(np.diff(t2) > 0)
+    np.testing.assert_allclose(s2, 0.75, atol=1e-10)
+
+
+def test_local_slopes_piecewise():
+    tau, G = synth(noise=0.0)
+    t, s = an.local_slopes(tau, G)
+    assert np.all(np.abs(s[(t > 1e-9) & (t < 5e-8)]) < 1e-9)
+    np.testing.assert_allclose(s[(t > 2e-7) & (t < 5e-6)], 1.5, atol=1e-9)
+    np.testing.assert_allclose(s[(t > 2e-5)], 2 / 3, atol=1e-9)
+
+
+def test_power_law_fit_and_error():
+    rng = np.random.default_rng(2)
+    tau = np.logspace(-5, -2, 200)
+    G = 0.3 * tau**0.64 * np.exp(0.05 * rng.standard_normal(tau.size))
+    f = an.power_law_fit(tau, G)
+    assert abs(f.slope - 0.64) < 4 * f.slope_err
+    assert 0.0 < f.slope_err < 0.02
+    assert f.prefactor == pytest.approx(0.3, rel=0.1)
+    # standard error against scipy's linregress
+    from scipy.stats import linregress
+
+    r = linregress(np.log10(tau), np.log10(G))
+    assert f.slope == pytest.approx(r.slope) and f.slope_err == pytest.approx(r.stderr)
+    assert f.intercept_err == pytest.approx(r.intercept_stderr)
+    sub = an.power_law_fit(tau, G, 1e-4, 1e-3)
+    assert 1e-4 <= sub.tau_lo and sub.tau_hi <= 1e-3 and sub.n < tau.size
+    a, e = an.alpha_in_window(tau, G, 1e-4, 1e-3)
+    assert (a, e) == (sub.slope, sub.slope_err)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_alpha_max_recovers_three_halves(seed):
+    tau, G = synth(seed=seed)
+    am = an.alpha_max(tau, G)
+    assert 1.4 < am.alpha < 1.62
+    assert 0 < am.alpha_err < 0.1
+    assert am.tau_hi / am.tau_lo == pytest.approx(10**0.5)
+    assert 1e-7 * 0.9 <= am.tau_lo and am.tau_hi <= 1e-5 * 1.1  # inside the 3/2 branch
+    w = an.alpha_windows(tau, G)
+    assert np.all(w.n >= 4)
+    assert np.all(w.tau_hi <= tau.max() * (1 + 1e-9))
+    # windows fully in the 2/3 branch give 2/3
+    high = w.tau_lo > 2e-5
+    np.testing.assert_allclose(w.alpha[high], 2 / 3, atol=0.1)
+
+
+def test_alpha_max_granular_only_and_empty():
+    tau = np.logspace(-8, -3, 60)
+    am = an.alpha_max(tau, tau ** (2 / 3))
+    assert am.alpha == pytest.approx(2 / 3, abs=1e-9)
+    assert np.isnan(an.alpha_max(tau[:3], tau[:3]).alpha)
+    assert np.isnan(an.alpha_max([0, 0], [1, 1]).alpha)
+
+
+def test_plateau_onset():
+    tau, G = synth()
+    G0 = an.plateau_modulus(tau, G)
+    assert G0 == pytest.approx(1e-6, rel=0.03)
+    tc = an.onset_stress(tau, G, G0)
+    assert tc == pytest.approx(1e-7, rel=0.25)
+    # factor definition: G = 2 G0 at tau = tc 2^(2/3) on the noiseless curve
+    t0, g0 = synth(noise=0.0, n=701)
+    tc2 = an.onset_stress(t0, g0, 1e-6, factor=2.0)
+    assert tc2 == pytest.approx(1e-7 * 2 ** (2 / 3), rel=1e-3)
+    assert an.onset_strain(t0, g0) == pytest.approx(0.1, rel=0.02)
+    # no stiffening: no onset
+    flat = np.full(50, 3.0)
+    assert an.plateau_modulus(np.logspace(-5, -1, 50), flat) == pytest.approx(3.0)
+    assert np.isnan(an.onset_stress(np.logspace(-5, -1, 50), flat))
+
+
+def test_prefactor_and_beta():
+    rng = np.random.default_rng(3)
+    kappas = np.array([1e-7, 2e-7, 5e-7, 1e-6])
+    beta_true, C = 0.68, 2e-3
+    A_fit, A_err = [], []
+    for k in kappas:
+        A = C * k**-beta_true
+        tau = np.logspace(-6, -4, 40)
+        G = A * tau**1.5 * np.exp(0.01 * rng.standard_normal(tau.size))
+        a, e = an.fit_prefactor_32(tau, G, (1e-6, 1e-4))
+        assert a == pytest.approx(A, rel=0.02) and e > 0
+        A_fit.append(a)
+        A_err.append(e)
+    beta, beta_err, C_fit = an.fit_beta(kappas, A_fit, A_err)
+    assert beta == pytest.approx(beta_true, abs=0.02) and 0 < beta_err < 0.05
+    assert C_fit == pytest.approx(C, rel=0.2)
+    b2, _, _ = an.fit_beta(kappas, C * kappas**-0.5)
+    assert b2 == pytest.approx(0.5)
+    # default window from alpha_max
+    tau, G = synth(noise=0.0)
+    a, _ = an.fit_prefactor_32(tau, G)
+    assert a == pytest.approx(1e-6 * 1e-7**-1.5, rel=1e-6)
+
+
+def test_crossings_hand_computed():
+    assert an.first_crossing([0, 1, 2, 3], [0, 0, 4, 8], 2.0) == pytest.approx(1.5)
+    assert an.first_crossing([0, 1, 2], [5, 6, 7], 2.0) == 0.0
+    assert np.isnan(an.first_crossing([0, 1, 2], [0, 1, 1], 2.0))
+    # pressure first positive: interpolation between the last zero and first positive step
+    assert an.first_crossing([0.0, 0.01, 0.02, 0.03], [0, 0, 0, 1e-6], 0.0) == pytest.approx(0.02)
+    # z_nr crosses 4 between tau = 1e-6 (z=3.8) and 1e-4 (z=4.2): midpoint in log -> 1e-5
+    tau = [0.0, 1e-7, 1e-6, 1e-4, 1e-3]
+    z = [0.0, 3.5, 3.8, 4.2, 4.5]
+    assert an.crossing_stress(tau, z, 4.0) == pytest.approx(1e-5)
+    # 3/4 of the way in log
+    assert an.crossing_stress([1e-6, 1e-2], [3.0, 4.0 + 1 / 3], 4.0) == pytest.approx(1e-3)
+    assert np.isnan(an.crossing_stress([1e-6, 1e-5], [4.1, 4.3]))  # pre-jammed
+    assert np.isnan(an.crossing_stress([1e-6, 1e-5], [3.1, 3.3]))  # never
+    assert an.crossing_stress([1e-6, 1e-5], [3.0, 6.0], 6.0) == pytest.approx(1e-5)  # 3D
+
+
+def test_ensemble_mean_aligned_grid():
+    rng = np.random.default_rng(4)
+    x = np.logspace(-6, -2, 25)
+    Y = np.exp(rng.standard_normal((5, x.size))) * x**1.5
+    res = an.ensemble_mean([x] * 5, list(Y), grid=x)
+    np.testing.assert_allclose(res.mean, Y.mean(0), rtol=1e-10)
+    np.testing.assert_allclose(res.sem, Y.std(0, ddof=1) / np.sqrt(5), rtol=1e-10)
+    assert np.all(res.count == 5)
+    # linear grid, own-range only: sample 2 covers half the grid
+    xl = np.linspace(0, 1, 11)
+    y1, y2, y3 = xl.copy(), 2 * xl, 3 * xl
+    res = an.ensemble_mean([xl, xl, xl[:6]], [y1, y2, y3[:6]], grid=xl, log=False)
+    np.testing.assert_array_equal(res.count, [3] * 6 + [2] * 5)
+    np.testing.assert_allclose(res.mean[:6], 2 * xl[:6])
+    np.testing.assert_allclose(res.mean[6:], 1.5 * xl[6:])
+    np.testing.assert_allclose(res.sem[6:], np.std([xl[6:], 2 * xl[6:]], 0, ddof=1) / np.sqrt(2))
+    # fewer than two samples -> NaN
+    res = an.ensemble_mean([xl, xl[:3]], [y1, y2[:3]], grid=xl, log=False)
+    assert np.all(np.isfinite(res.mean[:3])) and np.all(np.isnan(res.mean[3:]))
+    assert np.all(np.isnan(res.sem[3:]))
+    # default log grid spans all samples; log-log interpolation exact for power laws
+    xa, xb = np.logspace(-6, -3, 7), np.logspace(-5, -2, 9)
+    res = an.ensemble_mean([xa, xb], [xa**1.5, 2 * xb**1.5], n_grid=30)
+    assert res.grid[0] == pytest.approx(1e-6) and res.grid[-1] == pytest.approx(1e-2)
+    both = res.count == 2
+    np.testing.assert_allclose(res.mean[both], 1.5 * res.grid[both] ** 1.5, rtol=1e-9)
+
+
+def test_mean_sem():
+    v = [1.0, 2.0, 3.0, np.nan]
+    m, s = an.mean_sem(v)
+    assert m == pytest.approx(2.0) and s == pytest.approx(1 / np.sqrt(3))
+    m, s = an.mean_sem([5.0])
+    assert m == 5.0 and np.isnan(s)
+
+
+def test_summarise_curve():
+    tau, G = synth(noise=0.0)
+    strain = np.cumsum(np.ones_like(tau))
+    z = np.interp(np.log10(tau), [-10, -3], [3.0, 5.0])  # z = 4 at tau = 10^-6.5
+    U = 1.0 / (1e-3 + (z - 4.0) ** 2)
+    s = an.summarise_curve(strain, tau, G, z, U, dim=2)
+    assert isinstance(s, an.CurveSummary)
+    assert s.alpha_max == pytest.approx(1.5, abs=1e-6)
+    assert s.G0 == pytest.approx(1e-6, rel=1e-6)
+    assert s.tau_c == pytest.approx(1e-7, rel=1e-3)
+    assert s.onset_strain == pytest.approx(0.1, rel=1e-3)
+    assert s.tau_iso == pytest.approx(10**-6.5, rel=1e-6)
+    assert s.z_nr_at_U_max == pytest.approx(4.0, abs=0.03)
+    assert s.U_na2_max == pytest.approx(U.max())
