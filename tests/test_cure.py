@@ -273,3 +273,23 @@ def test_bad_input():
     for k in (-1e-6, np.nan, np.inf, "abc"):
         with pytest.raises(ValueError, match="kappa_m"):
             cure(st, k)
+
+
+def test_adaptive_padding_with_hole(monkeypatch):
+    """A large empty disk forces big circumcircles: the padding must grow (certified)."""
+    import jaxcomposite.prepare.cure as mod
+
+    rng = np.random.default_rng(4)
+    cell = shear_cell(2, 24.0, 0.6)
+    x = random_points(rng, 700, cell)
+    centre = cell @ np.array([0.5, 0.5])
+    x = x[np.linalg.norm(x - centre, axis=1) > 4.5]
+    calls = []
+    real = mod.Delaunay
+    monkeypatch.setattr(mod, "Delaunay", lambda p: calls.append(len(p)) or real(p))
+    got = voronoi_neighbors(x + centre, cell)  # hole straddles the cell boundary
+    assert len(calls) >= 2 and calls[-1] > calls[0]
+    assert as_set(got) == as_set(reference_pairs(x + centre, cell, 1))
+    assert len(got) == 3 * len(x)
+    with pytest.raises(RuntimeError, match="padding"):
+        voronoi_neighbors(x + centre, cell, max_tries=1)

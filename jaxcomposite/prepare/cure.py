@@ -214,7 +214,7 @@ def voronoi_neighbors(positions, cell, *, max_tries: int = 8) -> np.ndarray:
     s[s >= 1.0] = 0.0
     h = _heights(b)
     vol = abs(np.linalg.det(b))
-    pad = 2.0 * (vol / n) ** (1.0 / d)
+    pad = 3.0 * (vol / n) ** (1.0 / d)  # ~2 max circumradii of Poisson points
     for _ in range(max_tries):
         f = pad / h
         ranges = [range(-int(np.ceil(fa)), int(np.ceil(fa)) + 1) for fa in f]
