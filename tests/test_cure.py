@@ -293,3 +293,62 @@ def test_adaptive_padding_with_hole(monkeypatch):
     assert len(got) == 3 * len(x)
     with pytest.raises(RuntimeError, match="padding"):
         voronoi_neighbors(x + centre, cell, max_tries=1)
+
+
+def lp_power_neighbours(x, w, cell, cutoff):
+    """Independent reference for the radical tessellation: (i, j) are Laguerre neighbours iff
+    some point y has pi_i(y) = pi_j(y) < pi_k(y) for all other images k (linear program,
+    pi_k(y) = |y - x_k|^2 - w_k, differences are linear in y)."""
+    from scipy.optimize import linprog
+
+    n, d = x.shape
+    s = x @ np.linalg.inv(cell).T
+    s -= np.floor(s)
+    shifts = np.array(list(itertools.product(range(-1, 2), repeat=d)))
+    pts = np.concatenate([(s + t) @ cell.T for t in shifts])
+    ids = np.tile(np.arange(n), len(shifts))
+    ws = w[ids]
+    pairs = set()
+    for i in range(n):  # central copy of i is at index offset of the zero shift
+        ii = int(np.nonzero(np.all(shifts == 0, axis=1))[0][0]) * n + i
+        pi = pts[ii]
+        cand = np.nonzero((np.linalg.norm(pts - pi, axis=1) < cutoff) & (ids != i))[0]
+        # pi_k - pi_i = -2 y.(p_k - p_i) + |p_k|^2 - |p_i|^2 - w_k + w_i
+        gk = -2 * (pts - pi)
+        hk = np.sum(pts**2, 1) - pi @ pi - ws + ws[ii]
+        for j in cand:
+            others = np.ones(len(pts), bool)
+            others[[ii, j]] = False
+            # maximise t: gk y + hk >= t  <=>  -gk y + t <= hk ; equality for j
+            a_ub = np.column_stack([-gk[others], np.ones(others.sum())])
+            res = linprog(
+                np.r_[np.zeros(d), -1.0], A_ub=a_ub, b_ub=hk[others],
+                A_eq=np.r_[gk[j], 0.0][None], b_eq=[-hk[j]],
+                bounds=[(p - cutoff, p + cutoff) for p in pi] + [(None, 1.0)], method="highs",
+            )
+            if res.status == 0 and -res.fun > 1e-9:
+                pairs.add((min(i, ids[j]), max(i, ids[j])))
+    return pairs
+
+
+def test_weighted_radical_tessellation():
+    rng = np.random.default_rng(21)
+    x, dia, cell = packing_like(rng, 40, 2, 0.7)
+    got = voronoi_neighbors(x, cell, diameters=dia)
+    assert as_set(got) == lp_power_neighbours(x, 0.25 * dia**2, cell, cutoff=4.0)
+    assert len(got) == 3 * len(x)  # no hidden points in a non-overlapping packing
+    plain = voronoi_neighbors(x, cell)
+    assert as_set(plain) == lp_power_neighbours(x, 0 * dia, cell, cutoff=4.0)
+    assert as_set(got) != as_set(plain)  # polydispersity changes the topology
+    for d in (2, 3):  # equal weights: radical tessellation == Voronoi
+        c = shear_cell(d, 300 ** (1 / d), 0.9)
+        y = random_points(rng, 300, c)
+        assert np.array_equal(voronoi_neighbors(y, c, diameters=np.full(300, 0.8)),
+                              voronoi_neighbors(y, c))
+    x3, d3, c3 = packing_like(rng, 200, 3, 0.5)
+    e3 = voronoi_neighbors(x3, c3, diameters=d3)
+    assert 13.0 < 2 * len(e3) / len(x3) < 16.5
+    st = cure(jc.make_state(x, dia, cell), 1e-6, weighted=True)
+    assert np.array_equal(np.asarray(st.springs), got)
+    with pytest.raises(ValueError, match="diameters"):
+        voronoi_neighbors(x, cell, diameters=-dia)

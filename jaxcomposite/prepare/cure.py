@@ -29,7 +29,10 @@ differently in different periodic images, so both diagonals of a co-circular qua
 appear). Such pairs have Voronoi cells touching in a point/segment only. Generic (e.g.
 jammed, disordered) configurations are unaffected.
 
-Not implemented: the radical (Laguerre, power) tessellation weighted by diameters.
+Optional (``diameters=...``): the radical (Laguerre, power) tessellation with weights
+w_i = (D_i/2)^2, whose dual is the regular (weighted Delaunay) triangulation, obtained as the
+lower convex hull of the lifted points (x, |x|^2 - w) (Aurenhammer, SIAM J. Comput. 16, 78
+(1987); Okabe et al. §3.1.4); certification uses orthospheres instead of circumspheres.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ import itertools
 
 import jax.numpy as jnp
 import numpy as np
-from scipy.spatial import Delaunay
+from scipy.spatial import ConvexHull, Delaunay
 
 __all__ = [
     "reduce_lattice",
@@ -177,20 +180,28 @@ def spring_rest_lengths(positions, cell, springs):
     return np.linalg.norm(min_image_displacements(positions, cell, springs), axis=1)
 
 
-def _circumballs(x):
-    """Circumcentres and radii of simplices ``x`` (S, d+1, d); min-norm for flat ones."""
+def _circumballs(x, w, wmax):
+    """Centres and certification radii of simplices ``x`` (S, d+1, d), weights w (S, d+1).
+
+    Unweighted (w = 0): circumsphere. Weighted: orthosphere (power rho^2 = |c - x_k|^2 - w_k);
+    a point p at distance >= r = sqrt(rho^2 + wmax) from c cannot have smaller power.
+    Flat simplices get the minimum-norm (in-affine-hull) solution.
+    """
     a = x[:, 1:, :] - x[:, :1, :]
-    rhs = 0.5 * np.einsum("skd,skd->sk", a, a)
+    rhs = 0.5 * (np.einsum("skd,skd->sk", a, a) - w[:, 1:] + w[:, :1])
     cen = np.einsum("sij,sj->si", np.linalg.pinv(a), rhs)
-    return x[:, 0, :] + cen, np.linalg.norm(cen, axis=1)
+    rho2 = np.einsum("sd,sd->s", cen, cen) - w[:, 0]
+    return x[:, 0, :] + cen, np.sqrt(np.maximum(rho2 + wmax, 0.0))
 
 
-def voronoi_neighbors(positions, cell, *, max_tries: int = 8) -> np.ndarray:
+def voronoi_neighbors(positions, cell, *, diameters=None, max_tries: int = 8) -> np.ndarray:
     """Voronoi neighbours (Delaunay edges) of a periodic point set.
 
     Args:
       positions: ``(N, d)`` real-space positions, d in {2, 3}, wrapped or not.
       cell: ``(d, d)`` lattice vectors as columns (any non-singular, sheared basis).
+      diameters: optional ``(N,)`` positive diameters: use the radical (Laguerre) tessellation
+        with weights (D_i/2)^2 instead of the plain Voronoi one (default, as in the paper).
       max_tries: number of padding enlargements before giving up.
 
     Returns:
@@ -207,6 +218,12 @@ def voronoi_neighbors(positions, cell, *, max_tries: int = 8) -> np.ndarray:
     n, d = pos.shape
     if n < 2:
         raise ValueError(f"positions: need N >= 2 points, got N = {n}")
+    wt = np.zeros(n)
+    if diameters is not None:
+        dia = np.asarray(diameters, dtype=np.float64)
+        if dia.shape != (n,) or not np.all(np.isfinite(dia)) or np.any(dia <= 0):
+            raise ValueError(f"diameters: expected ({n},) finite positive values")
+        wt = 0.25 * dia**2
     b, _ = reduce_lattice(c)
     binv = np.linalg.inv(b)
     s = pos @ binv.T
@@ -229,15 +246,21 @@ def voronoi_neighbors(positions, cell, *, max_tries: int = 8) -> np.ndarray:
         idx = np.concatenate(idx)
         sh = np.concatenate(sh)
         xs = (s[idx] + sh) @ b.T
-        tri = Delaunay(xs)
-        simp = tri.simplices
         orig = np.all(sh == 0, axis=1)  # the first n padded points are the originals
-        touch = orig[simp].any(axis=1)
-        simp = simp[touch]
-        cen, rad = _circumballs(xs[simp])
+        if diameters is None:
+            tri = Delaunay(xs)
+            simp, bnd, lost = tri.simplices, tri.convex_hull, len(tri.coplanar)
+        else:  # regular triangulation = lower hull of the lifted points
+            xc = xs - xs.mean(axis=0)
+            hull = ConvexHull(np.column_stack([xc, np.sum(xc**2, 1) - wt[idx]]), "Qt Qbb Qc")
+            low = hull.equations[:, d] < 0
+            simp, bnd, lost = hull.simplices[low], hull.simplices[~low], 0
+        allsimp = simp
+        simp = simp[orig[simp].any(axis=1)]
+        cen, rad = _circumballs(xs[simp], wt[idx][simp], wt.max() if diameters is not None else 0)
         sc = cen @ binv.T
         margin = np.min(np.concatenate([(sc + f) * h, (1.0 + f - sc) * h], axis=1), axis=1)
-        on_hull = np.isin(np.nonzero(orig)[0], tri.convex_hull.ravel()).any()
+        on_hull = np.isin(np.nonzero(orig)[0], bnd.ravel()).any()
         if np.all(margin >= rad * (1 + 1e-9)) and not on_hull:
             break
         need = np.max(rad - margin) if len(rad) else pad
@@ -247,9 +270,12 @@ def voronoi_neighbors(positions, cell, *, max_tries: int = 8) -> np.ndarray:
             f"voronoi_neighbors: padding not certified after {max_tries} tries (pad = {pad:.3g})"
         )
     used = np.zeros(len(xs), bool)
-    used[tri.simplices.ravel()] = True
-    if not used[:n].all() or len(tri.coplanar):
-        raise ValueError("positions: coincident (duplicate) points; Voronoi cells undefined")
+    used[allsimp.ravel()] = True
+    if not used[:n].all() or lost:
+        raise ValueError(
+            "positions: coincident (duplicate) points, or (weighted) a point with an empty "
+            "power cell; Voronoi neighbours undefined"
+        )
     # edges of certified simplices with at least one original endpoint
     cols = np.array(list(itertools.combinations(range(d + 1), 2)))
     e = simp[:, cols].reshape(-1, 2)
@@ -278,12 +304,14 @@ def voronoi_neighbors(positions, cell, *, max_tries: int = 8) -> np.ndarray:
     return pairs.astype(np.int64)
 
 
-def cure(state, kappa_m):
+def cure(state, kappa_m, *, weighted: bool = False):
     """Cure the matrix: springs between current Voronoi neighbours (SPEC §4 step 4).
 
     Args:
       state: a :class:`jaxcomposite.State`; its positions and cell define the tessellation.
       kappa_m: matrix stiffness eps_m / eps_p (dimensionless), finite and >= 0.
+      weighted: use the radical (Laguerre) tessellation with the state's diameters instead
+        of the paper's plain Voronoi tessellation.
 
     Returns:
       ``state._replace(springs, rest_lengths, kappa_m, spring_weights)`` with springs
@@ -305,7 +333,7 @@ def cure(state, kappa_m):
         sp = np.zeros((0, 2), np.int64)
         rl = np.zeros((0,), np.float64)
     else:
-        sp = voronoi_neighbors(pos, c)
+        sp = voronoi_neighbors(pos, c, diameters=state.diameters if weighted else None)
         rl = spring_rest_lengths(pos, c, sp)
     return state._replace(
         springs=jnp.asarray(sp, dtype=jnp.int64),
