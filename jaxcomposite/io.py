@@ -1,0 +1,433 @@
+"""HDF5 file contracts (SPEC §6): state files and crash-safe scan result files.
+
+**State** (an HDF5 group or a file root), written by :func:`write_state`, read by
+:func:`load_state` (any tool may write one with plain h5py)::
+
+    positions      (N, d) f8   real-space centres, wrapped or not
+    diameters      (N,)   f8
+    cell           (d, d) f8   columns are the lattice vectors
+    springs        (M, 2) i8   optional (absent when M = 0)
+    rest_lengths   (M,)   f8   required iff springs
+    spring_weights (M,)   f8   optional, written only if not all ones
+    attrs: kappa_m (float; 0 when there are no springs), dim (int); extra attrs allowed
+
+On load, a missing ``dim`` is inferred; ``dim != positions.shape[1]`` is an error;
+springs without ``kappa_m`` is an error; ``kappa_m > 0`` without springs only *warns*
+(it has no effect) and is kept. Non-float64 data is upcast with a warning.
+
+**Result file** (:class:`ResultStore`, :func:`open_results`): root attrs carry provenance
+(``spec`` as canonical JSON, ``spec_hash`` = sha256 of it, ``dtype`` = "float64",
+``created``, ``host``, ``python``, ``versions`` JSON and ``version_<pkg>`` for
+jaxcomposite, jax, jaxlib, jax_md, numpy, h5py). Each finished run is the group
+``runs/<key>``::
+
+    attrs: kappa_m, phi, phi_eq, seed, dim, n, direction (+1/-1), any pre-deformation,
+           written_utc, host, versions (of the writing process)
+    strain, tau, pressure, G, z_nr, n_rattlers, energy, U_na2, mean_force   (L,) 1-D
+    <extra curves, e.g. max_force, solve_residual, converged>               (L,) 1-D
+    states/step_<k>   state groups (contract above) with attr ``step`` in [0, L)
+    extra/...         free-form datasets / subgroups
+
+**Crash safety** (details in :mod:`jaxcomposite._store`): the result file is never
+modified in place. Each run is first written to ``<file>.parts/<key>.h5`` via a
+temporary + fsync + ``os.replace``; pending parts are folded into the main file by
+copying it, appending, fsync and ``os.replace`` over it (geometric schedule: when the
+pending bytes reach ``merge_ratio`` x the main size, so total copying is linear), and at
+:meth:`ResultStore.close`. SIGKILL at any instant leaves a readable file; every run
+under its final name (in the file or in a part) is complete; :func:`finished_runs`,
+:func:`iter_runs`, :func:`read_run` see both, so resume loses nothing, and readers in
+other processes never see a partial file. Plain-h5py readers of the main file alone
+see the runs merged so far (all of them after ``close``/:func:`consolidate`).
+
+Example::
+
+    with open_results("res.h5", spec) as rs:
+        for key, job in jobs:
+            if key not in rs.finished_runs():
+                rs.write_run(key, attrs, curves, states=[(0, s0), (10, s10)])
+    for key, attrs, curves in iter_runs("res.h5"): ...
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+import warnings
+from typing import NamedTuple
+
+import h5py
+import numpy as np
+
+from . import _store
+from ._state import State, make_state
+from ._store import CURVES, RUN_ATTRS, SpecMismatchError, spec_hash, spec_json  # noqa: F401
+
+STATE_REQUIRED = ("positions", "diameters", "cell")
+STATE_DATASETS = STATE_REQUIRED + ("springs", "rest_lengths", "spring_weights")
+
+
+class StateFileError(KeyError, ValueError):
+    """A state group breaks the contract (missing/inconsistent dataset or attribute)."""
+
+    def __str__(self):
+        return str(self.args[0])
+
+
+@contextlib.contextmanager
+def _root(group_or_path, mode):
+    if isinstance(group_or_path, h5py.Group):
+        yield group_or_path
+    else:
+        with h5py.File(os.fspath(group_or_path), mode) as f:
+            yield f
+
+
+# ----------------------------------------------------------------------------- states
+
+
+def write_state(group_or_path, state: State, **attrs) -> None:
+    """Write ``state`` into an h5py group, or at the root of file ``group_or_path``.
+
+    A path is opened in append mode: other content is kept, state datasets already there
+    are replaced. ``attrs`` are extra group attributes (``kappa_m``/``dim`` are reserved).
+    The state is validated with :func:`make_state` first. Shapes: module docstring.
+
+    >>> write_state("s.h5", s, phi=0.84)          # doctest: +SKIP
+    """
+    bad = {"kappa_m", "dim"} & set(attrs)
+    if bad:
+        raise ValueError(f"write_state: attribute(s) {sorted(bad)} are set from the state")
+    sp = np.asarray(state.springs)
+    m = sp.shape[0] if sp.ndim == 2 else -1
+    if np.ndim(state.positions) != 2 or m < 0:
+        raise ValueError("write_state: expected one (unbatched) State")
+    s = make_state(state.positions, state.diameters, state.cell,
+                   sp if m else None, state.rest_lengths if m else None,
+                   float(state.kappa_m) if m else 0.0, state.spring_weights if m else None)
+    with _root(group_or_path, "a") as g:
+        for name in STATE_DATASETS:
+            if name in g:
+                del g[name]
+        g.create_dataset("positions", data=np.asarray(s.positions))
+        g.create_dataset("diameters", data=np.asarray(s.diameters))
+        g.create_dataset("cell", data=np.asarray(s.cell))
+        if m:
+            g.create_dataset("springs", data=np.asarray(s.springs, np.int64))
+            g.create_dataset("rest_lengths", data=np.asarray(s.rest_lengths))
+            w = np.asarray(s.spring_weights)
+            if not np.all(w == 1.0):
+                g.create_dataset("spring_weights", data=w)
+        g.attrs["kappa_m"] = float(s.kappa_m) if m else 0.0
+        g.attrs["dim"] = int(s.dim)
+        for k, v in attrs.items():
+            g.attrs[k] = _store.attr_value(k, v)
+
+
+def load_state(group_or_path, path_in_file: str = "/") -> State:
+    """Read a state group (contract: module docstring) into a validated :class:`State`.
+
+    Args:
+      group_or_path: an h5py Group/File, or a file path.
+      path_in_file: group inside it; ``"/"`` is the given group itself / the file root.
+
+    Raises:
+      StateFileError (a KeyError and ValueError): missing or inconsistent data, naming
+      the file, the group and the dataset; ValueError/TypeError from :func:`make_state`
+      (bad shapes, values), prefixed with the file and group.
+    """
+    with _root(group_or_path, "r") as root:
+        fname = root.file.filename
+        if path_in_file in ("/", "", ".") and isinstance(group_or_path, h5py.Group):
+            g = root
+        elif path_in_file not in root or not isinstance(root[path_in_file], h5py.Group):
+            raise StateFileError(f"state file {fname!r}: no group {path_in_file!r}")
+        else:
+            g = root[path_in_file]
+        where = f"state file {fname!r} group {g.name!r}"
+
+        def need(name, why="required: positions, diameters, cell"):
+            if name not in g:
+                raise StateFileError(f"{where}: missing dataset {name!r} ({why})")
+            if not isinstance(g[name], h5py.Dataset):
+                raise StateFileError(f"{where}: {name!r} is not a dataset")
+            return g[name][()]
+
+        pos, dia, cell = (need(n) for n in STATE_REQUIRED)
+        sp = need("springs") if "springs" in g else None
+        if sp is not None and np.size(sp) == 0:
+            sp = None
+        rl = w = None
+        if sp is not None:
+            rl = need("rest_lengths", "required with 'springs'")
+            w = need("spring_weights") if "spring_weights" in g else None
+        else:
+            for name in ("rest_lengths", "spring_weights"):
+                if name in g and np.size(g[name]) > 0:
+                    raise StateFileError(f"{where}: dataset {name!r} given without 'springs'")
+        a = g.attrs
+        d = np.shape(pos)[-1] if np.ndim(pos) == 2 else None
+        if "dim" in a and d is not None and int(np.ravel(a["dim"])[0]) != d:
+            raise StateFileError(
+                f"{where}: attribute dim = {_store.pyval(a['dim'])} but positions has shape "
+                f"{np.shape(pos)} (d = {d})")
+        if "kappa_m" in a:
+            km = np.ravel(a["kappa_m"])
+            if km.size != 1 or km.dtype.kind not in "biuf":
+                raise StateFileError(f"{where}: attribute kappa_m must be a number")
+            kappa = float(km[0])
+        elif sp is not None:
+            raise StateFileError(f"{where}: missing attribute 'kappa_m' (required with springs)")
+        else:
+            kappa = 0.0
+        if sp is None and kappa > 0:
+            warnings.warn(f"{where}: kappa_m = {kappa} but no springs; it has no effect",
+                          stacklevel=2)
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                s = make_state(pos, dia, cell, sp, rl, kappa, w)
+        except (ValueError, TypeError) as e:
+            raise type(e)(f"{where}: {e}") from e
+        for c in caught:
+            warnings.warn(f"{where}: {c.message}", c.category, stacklevel=2)
+        return s
+
+
+
+# ---------------------------------------------------------------------- result files
+
+
+class RunRecord(NamedTuple):
+    """One run read back: ``states`` is ``[(step, State), ...]`` sorted by step."""
+
+    key: str
+    attrs: dict
+    curves: dict
+    states: list
+    extra: dict
+
+
+class ResultStore:
+    """Writer (or reader, ``mode="r"``) of one crash-safe result file.
+
+    Args:
+      path: the result file ``R.h5`` (parts live in ``R.h5.parts/`` meanwhile).
+      spec: the scan spec (JSON-able dict). Required to create the file; if the file
+        exists its ``spec_hash`` must match (else :class:`SpecMismatchError`, nothing is
+        touched); ``None`` adopts the file's spec.
+      mode: ``"a"``/``"w"`` create or resume, ``"x"`` create only, ``"r"`` read only.
+        An existing file is never truncated.
+      merge_ratio: merge pending parts into the file when their bytes reach this
+        fraction of the file size (and always at :meth:`close`).
+    """
+
+    def __init__(self, path, spec: dict | None = None, mode: str = "a",
+                 merge_ratio: float = 0.25):
+        if mode not in ("r", "a", "w", "x", "w-"):
+            raise ValueError(f"mode: expected one of 'r', 'a', 'w', 'x', got {mode!r}")
+        self.path, self.mode, self.merge_ratio = os.fspath(path), mode, float(merge_ratio)
+        self._lock = None
+        exists = os.path.exists(self.path)
+        if mode == "r" and not exists:
+            raise FileNotFoundError(f"results file {self.path!r} does not exist")
+        if mode in ("x", "w-") and exists:
+            raise FileExistsError(f"results file {self.path!r} exists (mode 'x')")
+        if mode != "r":
+            self._lock = _store.WriterLock(self.path)
+            self._lock.acquire()
+        try:
+            if mode != "r":
+                _store.clean_stale(self.path)
+                if not os.path.exists(self.path):
+                    if spec is None:
+                        raise ValueError(f"spec: required to create results file {self.path!r}")
+                    _store.create_main(self.path, _store.provenance(spec))
+            root = _store.check_root(self.path, spec, writing=mode != "r")
+            self.attrs = root
+            self.spec = json.loads(root["spec"])
+            if mode != "r":
+                self._done = finished_runs(self.path)
+                self._pending = _store.pending_bytes(self.path)
+                self._maybe_merge()
+        except BaseException:
+            self._release()
+            raise
+
+    def _release(self, remove_dir=False):
+        if self._lock is not None:
+            self._lock.release(remove_dir)
+            self._lock = None
+
+    def _maybe_merge(self):
+        if self._pending and self._pending >= self.merge_ratio * os.path.getsize(self.path):
+            self.consolidate()
+
+    def _check_part(self, pf):
+        if _store.pyval(pf.attrs.get("spec_hash", "")) != self.attrs["spec_hash"]:
+            raise SpecMismatchError(f"part file {pf.filename!r} belongs to another spec")
+
+    def consolidate(self) -> int:
+        """Merge pending parts into the file now (atomic). Returns how many."""
+        if self._lock is None:
+            raise ValueError(f"results file {self.path!r}: store is read-only or closed")
+        n = _store.merge(self.path, self._check_part)
+        self._pending = 0
+        return n
+
+    def write_run(self, run_key: str, attrs: dict, curves: dict, states=(), extra=None):
+        """Write one finished run atomically as ``runs/<run_key>`` (see module docstring).
+
+        Args:
+          run_key: ``/``-separated components of ``[A-Za-z0-9_.+=,-]``; must be new.
+          attrs: at least ``kappa_m, phi, phi_eq, seed, dim, n, direction`` (+1/-1).
+          curves: 1-D arrays of equal length L, at least the names in ``CURVES``.
+          states: ``[(step, State), ...]`` with ``0 <= step < L``, stored in ``states/``.
+          extra: ``{name: array | scalar | str | dict}`` stored under ``extra/``.
+        """
+        if self._lock is None:
+            raise ValueError(f"results file {self.path!r}: store is read-only or closed")
+        key = _store.check_key(run_key)
+        a = _store.check_run_attrs(attrs)
+        c = _store.check_curves(curves)
+        length = len(c["strain"])
+        sts = []
+        for item in states:
+            step, st = item
+            if not isinstance(st, State):
+                raise TypeError(f"states: expected (step, State) pairs, got {type(st)}")
+            if int(step) != step or not 0 <= step < length:
+                raise ValueError(f"states: step {step!r} outside [0, {length}) of the curves")
+            if st.dim != a["dim"] or st.n != a["n"]:
+                raise ValueError(f"states: state at step {step} has (n, dim) = "
+                                 f"({st.n}, {st.dim}), attrs say ({a['n']}, {a['dim']})")
+            sts.append((int(step), st))
+        if key in self._done:
+            raise ValueError(f"run {key!r} is already finished in {self.path!r}; "
+                             "not overwriting (skip it on resume: finished_runs)")
+        a.setdefault("written_utc", _store.now_utc())
+        a.setdefault("host", socket.gethostname())
+        a.setdefault("versions", json.dumps(_store.package_versions(), sort_keys=True))
+
+        def fill(g):
+            for k, v in a.items():
+                g.attrs[k] = v
+            for k, v in c.items():
+                g.create_dataset(k, data=v)
+            sg = g.create_group("states")
+            for step, st in sts:
+                name, j = f"step_{step}", 1
+                while name in sg:
+                    name, j = f"step_{step}_{j}", j + 1
+                write_state(sg.create_group(name), st, step=step)
+            if extra:
+                _store.write_tree(g.create_group("extra"), extra)
+
+        root = {"format": _store.FORMAT, "spec_hash": self.attrs["spec_hash"], "key": key}
+        part = _store.write_part(self.path, key, root, fill)
+        self._done.add(key)
+        self._pending += os.path.getsize(part)
+        self._maybe_merge()
+
+    def finished_runs(self) -> set[str]:
+        return set(self._done) if self._lock is not None else finished_runs(self.path)
+
+    def iter_runs(self):
+        return iter_runs(self.path)
+
+    def read_run(self, key: str) -> RunRecord:
+        return read_run(self.path, key)
+
+    def close(self, merge: bool = True) -> None:
+        """Merge pending parts (if ``merge``) and release the writer lock."""
+        if self._lock is not None:
+            if merge:
+                self.consolidate()
+            self._release(remove_dir=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _record(key, g) -> RunRecord:
+    states = []
+    if isinstance(g.get("states"), h5py.Group):
+        for name, sg in g["states"].items():
+            states.append((int(_store.pyval(sg.attrs["step"])), load_state(sg)))
+    states.sort(key=lambda t: t[0])
+    extra = _store.read_tree(g["extra"]) if isinstance(g.get("extra"), h5py.Group) else {}
+    attrs = {k: _store.pyval(v) for k, v in g.attrs.items()}
+    return RunRecord(key, attrs, _store.curves(g), states, extra)
+
+
+def open_results(path, spec: dict | None = None, mode: str = "a", **kw) -> ResultStore:
+    """Open (create or resume) a result file; see :class:`ResultStore`."""
+    return ResultStore(path, spec, mode, **kw)
+
+
+def write_run(path, run_key: str, attrs: dict, curves: dict, states=(), extra=None) -> None:
+    """One-shot :meth:`ResultStore.write_run` on an existing result file (or a store).
+
+    Parts are merged on the geometric schedule only; call :func:`consolidate` at the end.
+    """
+    if isinstance(path, ResultStore):
+        return path.write_run(run_key, attrs, curves, states, extra)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"results file {os.fspath(path)!r} does not exist; "
+                                "create it with open_results(path, spec)")
+    rs = ResultStore(path, None, "a")
+    try:
+        rs.write_run(run_key, attrs, curves, states, extra)
+    finally:
+        rs.close(merge=False)
+
+
+def consolidate(path) -> None:
+    """Merge all pending parts of ``path`` into it (e.g. after a crash)."""
+    ResultStore(path, None, "a").close()
+
+
+def finished_runs(path) -> set[str]:
+    """Keys of the complete runs under ``runs/`` (file + pending parts); empty if no file."""
+    if not os.path.exists(path):
+        return set()
+    return set(_store.snapshot(path, lambda f: dict.fromkeys(
+        k for k, _ in _store.walk(f, only_runs_group=True))))
+
+
+def iter_runs(path):
+    """Yield ``(key, attrs, curves)`` for every run group anywhere in the file.
+
+    A run group is any group holding all ``CURVES`` datasets (other tools may use their
+    own hierarchy); key is the path below ``/runs/``, else the absolute group path.
+    ``curves`` holds every 1-D dataset of the group with the length of ``strain``.
+    """
+    got = _store.snapshot(path, lambda f: {
+        k: ({a: _store.pyval(v) for a, v in g.attrs.items()}, _store.curves(g)) for k, g in _store.walk(f)})
+    for k in sorted(got):
+        yield (k, *got[k])
+
+
+def read_run(path, key: str) -> RunRecord:
+    """Everything of one run: attrs, curves, ``[(step, State)]`` and extra."""
+    where = key if key.startswith("/") else f"/{_store.RUNS}/{key}"
+
+    def visit(f):
+        g = f.get(where)
+        return {key: _record(key, g)} if isinstance(g, h5py.Group) and _store.is_run(g) else {}
+
+    got = _store.snapshot(path, visit)
+    if key not in got:
+        raise KeyError(f"results file {os.fspath(path)!r}: no complete run {key!r}")
+    return got[key]
+
+
+__all__ = [
+    "CURVES", "RUN_ATTRS", "STATE_REQUIRED", "ResultStore", "RunRecord", "SpecMismatchError",
+    "StateFileError", "consolidate", "finished_runs", "iter_runs", "load_state",
+    "open_results", "read_run", "spec_hash", "spec_json", "write_run", "write_state",
+]
