@@ -1,0 +1,147 @@
+"""Minimum-norm solves H u = b on the complement of the known zero modes.
+
+The position Hessian of a periodic packing has zero modes: d global translations and the
+free motions of rattlers (particles held by no spring and removed by the iterative
+rattler rule). With Q the orthogonal projector onto the complement — rattler degrees of
+freedom zeroed, the uniform translation of the remaining ("active") particles removed —
+the minimum-norm solution is u = (Q H Q)^+ Q b, which equals H^+ b whenever the
+remaining particles carry no further zero modes (a rigid, i.e. stable, packing).
+
+Solvers (pure, jittable, vmappable; each returns a :class:`SolveInfo`):
+
+* ``dense``: LU solve of Q H Q + (I - Q) s (s = mean diagonal, a well-scaled identity on
+  the removed subspace) with iterative refinement; O((N d)^3), exact to ~cond * 1e-16.
+* ``cg``: conjugate gradients on the projected, assembled block operator with a
+  block-Jacobi preconditioner Q P^{-1} Q (Hestenes & Stiefel 1952; Saad, Iterative
+  Methods, ch. 9); iterates stay in range(Q), so it converges to the minimum-norm solution.
+
+The relative residual ||Q (b - H u)|| / ||Q b|| is always reported; the caller decides
+whether it is acceptable (a floppy, unjammed network shows up there, never as a silent NaN).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import hessian as hs
+
+Array = jnp.ndarray
+
+
+class SolveInfo(NamedTuple):
+    residual: Array  # relative residual ||Q(b - H u)|| / ||Q b||
+    iterations: Array  # CG iterations (dense: refinement steps)
+    converged: Array  # residual <= rtol
+
+
+def projector(active: Array):
+    """Return Q(u) for u of shape (n, d): zero inactive rows, remove the active mean."""
+    w = active.astype(jnp.float64)[:, None]
+    n_act = jnp.maximum(jnp.sum(w), 1.0)
+
+    def Q(u):
+        u = u * w
+        return (u - jnp.sum(u, axis=0, keepdims=True) / n_act) * w
+
+    return Q
+
+
+def solve_dense(b_: hs.Bonds, rhs: Array, active: Array, rtol=1e-10, refine: int = 3):
+    """Dense minimum-norm solve (see module docstring). rhs: (n, d) -> u: (n, d)."""
+    n, d = rhs.shape
+    Q = projector(active)
+    H = hs.dense(b_, n)
+    qv = jax.vmap(lambda col: Q(col.reshape(n, d)).reshape(-1), in_axes=1, out_axes=1)
+    QH = qv(H)
+    QHQ = qv(QH.T).T
+    scale = jnp.maximum(jnp.mean(jnp.abs(jnp.diag(H))), 1e-300)
+    # (I - Q) as a matrix: apply Q to the identity.
+    Qm = qv(jnp.eye(n * d, dtype=H.dtype))
+    A = QHQ + scale * (jnp.eye(n * d, dtype=H.dtype) - Qm)
+    b = Q(rhs).reshape(-1)
+    lu = jax.scipy.linalg.lu_factor(A)
+    u = jax.scipy.linalg.lu_solve(lu, b)
+    for _ in range(refine):
+        r = b - A @ u
+        u = u + jax.scipy.linalg.lu_solve(lu, r)
+    u = Q(u.reshape(n, d))
+    res = _residual(b_, Q, rhs, u)
+    return u, SolveInfo(res, jnp.asarray(refine), res <= rtol)
+
+
+def _residual(b_, Q, rhs, u):
+    qb = Q(rhs)
+    r = qb - Q(hs.matvec(b_, u))
+    nb = jnp.linalg.norm(qb)
+    return jnp.where(nb > 0, jnp.linalg.norm(r) / jnp.where(nb > 0, nb, 1.0), 0.0)
+
+
+def _block_inverse(b_: hs.Bonds, n: int, active: Array) -> Array:
+    D = hs.diagonal_blocks(b_, n)
+    d = D.shape[-1]
+    eye = jnp.eye(d, dtype=D.dtype)
+    tr = jnp.trace(D, axis1=-2, axis2=-1)[:, None, None] / d
+    ok = (tr > 0) & active[:, None, None]
+    safe = jnp.where(ok, D + 1e-14 * tr * eye, eye)
+    return jnp.where(ok, jnp.linalg.inv(safe), 0.0)
+
+
+def solve_cg(b_: hs.Bonds, rhs: Array, active: Array, rtol=1e-10, maxiter: int | None = None,
+             x0: Array | None = None):
+    """Block-Jacobi preconditioned CG on Q H Q u = Q rhs (see module docstring)."""
+    n, d = rhs.shape
+    Q = projector(active)
+    Minv = _block_inverse(b_, n, active)
+    maxiter = 20 * n * d if maxiter is None else maxiter
+
+    def A(u):
+        return Q(hs.matvec(b_, Q(u)))
+
+    def M(r):
+        return Q(jnp.einsum("nkl,nl->nk", Minv, Q(r)))
+
+    b = Q(rhs)
+    nb = jnp.linalg.norm(b)
+    x = jnp.zeros_like(b) if x0 is None else Q(x0)
+    r = b - A(x)
+    z = M(r)
+    p = z
+    rz = jnp.vdot(r, z)
+    tol = rtol * nb
+
+    def cond(c):
+        x, r, z, p, rz, k = c
+        return (jnp.linalg.norm(r) > tol) & (k < maxiter) & (rz > 0)
+
+    def body(c):
+        x, r, z, p, rz, k = c
+        Ap = A(p)
+        pAp = jnp.vdot(p, Ap)
+        alpha = jnp.where(pAp > 0, rz / jnp.where(pAp > 0, pAp, 1.0), 0.0)
+        x = x + alpha * p
+        r = r - alpha * Ap
+        z = M(r)
+        rz_new = jnp.vdot(r, z)
+        p = z + (rz_new / jnp.where(rz > 0, rz, 1.0)) * p
+        return x, r, z, p, rz_new, k + 1
+
+    x, r, z, p, rz, k = jax.lax.while_loop(cond, body, (x, r, z, p, rz, jnp.asarray(0)))
+    u = Q(x)
+    res = _residual(b_, Q, rhs, u)
+    return u, SolveInfo(res, k, res <= rtol)
+
+
+def solve(b_: hs.Bonds, rhs: Array, active: Array, method: str = "auto", rtol: float = 1e-10,
+          maxiter: int | None = None):
+    """Dispatch: ``auto`` picks dense for N d <= 1200, else cg (static choice)."""
+    n, d = rhs.shape
+    if method == "auto":
+        method = "dense" if n * d <= 1200 else "cg"
+    if method == "dense":
+        return solve_dense(b_, rhs, active, rtol)
+    if method == "cg":
+        return solve_cg(b_, rhs, active, rtol, maxiter)
+    raise ValueError(f"method: must be one of 'auto', 'dense', 'cg', got {method!r}")

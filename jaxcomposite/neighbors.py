@@ -1,0 +1,124 @@
+"""Candidate contact pairs: all pairs for small N, a skin-checked pair list for large N.
+
+The contract (as jax-md's ``partition`` docstring loop): the capacity P is chosen on the
+host (:func:`allocate`), the list is rebuilt on device with that capacity
+(:func:`rebuild`), and an ``overflow`` flag is returned as a value; the host checks it,
+reallocates a larger capacity and reruns (:func:`jaxcomposite.relax.relax` does this).
+
+A pair (i, j) is listed when r_ij < D_ij + skin at build time. The list stays exact
+while no unlisted pair can have come into contact since the build. With the cell C_0
+and positions at build time and the current C, s (fractional coordinates), an unlisted
+pair has r_ij >= (D_ij + skin)(1 - ||C C_0^{-1} - I||_2) - 2 max_k |C (s_k - s_k0)|, so
+
+    (D_max + skin) ||C C_0^{-1} - I||_2 + 2 max_k |C (s_k - s_k0)| < skin
+
+guarantees exactness (:func:`is_stale`). This covers an affine tilt or compression of
+the cell, which leaves fractional coordinates unchanged (a pitfall of jax-md's lists),
+and is checked at every iteration of a minimisation, so avalanches cannot tunnel
+through unlisted neighbours.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .energy import Pairs, periodic_displacement
+
+Array = jnp.ndarray
+
+
+class NeighborList(NamedTuple):
+    """Pair list plus the reference frame it was built in.
+
+    pairs: :class:`~jaxcomposite.energy.Pairs` of capacity P;
+    ref_frac: ``(N, d)`` fractional coordinates at build; ref_cell: ``(d, d)``;
+    n_pairs: number of valid pairs found at the last build (may exceed P: overflow);
+    overflow: bool, True if the last build needed more than P slots.
+    skin: scalar skin width (length units of <D>).
+    """
+
+    pairs: Pairs
+    ref_frac: Array
+    ref_cell: Array
+    n_pairs: Array
+    overflow: Array
+    skin: Array
+
+
+def all_pairs(n: int) -> Pairs:
+    """Every pair i < j, shape (n(n-1)/2, 2): the dense reference for small N."""
+    i, j = np.triu_indices(n, 1)
+    idx = np.stack([i, j], axis=1).astype(np.int64)
+    return Pairs(jnp.asarray(idx), jnp.ones((idx.shape[0],), bool))
+
+
+def _frac(positions, cell):
+    return positions @ jnp.linalg.inv(cell).T
+
+
+def rebuild(positions: Array, cell: Array, diameters: Array, skin, capacity: int,
+            block: int = 2048) -> NeighborList:
+    """Build a pair list with fixed ``capacity`` (jittable; O(N^2) distance test).
+
+    Rows are processed in blocks of ``block`` to bound memory at O(N * block).
+    """
+    n, d = positions.shape
+    disp = periodic_displacement(cell)
+    skin = jnp.asarray(skin, positions.dtype)
+    idx_all = jnp.arange(n)
+
+    def row_mask(i):
+        dr = jax.vmap(lambda rj: disp(positions[i], rj))(positions)
+        r2 = jnp.sum(dr * dr, axis=-1)
+        cut = 0.5 * (diameters[i] + diameters) + skin
+        return (r2 < cut * cut) & (idx_all > i)
+
+    mask = jax.lax.map(row_mask, idx_all, batch_size=min(block, n))
+    count = jnp.sum(mask)
+    ii, jj = jnp.nonzero(mask, size=capacity, fill_value=0)
+    valid = jnp.arange(capacity) < count
+    pairs = Pairs(jnp.stack([ii, jj], axis=1), valid)
+    return NeighborList(pairs, _frac(positions, cell), cell, count, count > capacity, skin)
+
+
+def is_stale(nl: NeighborList, positions: Array, cell: Array, d_max) -> Array:
+    """True when the list may miss a contact (the bound in the module docstring)."""
+    d = cell.shape[-1]
+    A = cell @ jnp.linalg.inv(nl.ref_cell) - jnp.eye(d, dtype=cell.dtype)
+    a_norm = jnp.linalg.norm(A, ord=2)
+    ds = _frac(positions, cell) - nl.ref_frac
+    ds = ds - jnp.round(ds)
+    move = jnp.max(jnp.linalg.norm(ds @ cell.T, axis=-1))
+    return (d_max + nl.skin) * a_norm + 2.0 * move >= nl.skin
+
+
+def update(nl: NeighborList, positions: Array, cell: Array, diameters: Array) -> NeighborList:
+    """Rebuild in place (same capacity) if stale; jittable. Check ``overflow`` after."""
+    d_max = jnp.max(diameters)
+    cap = nl.pairs.idx.shape[0]
+    return jax.lax.cond(
+        is_stale(nl, positions, cell, d_max),
+        lambda: rebuild(positions, cell, diameters, nl.skin, cap),
+        lambda: nl,
+    )
+
+
+def allocate(positions, cell, diameters, skin: float = 0.3, slack: float = 1.5,
+             min_capacity: int = 64) -> NeighborList:
+    """Host-side allocation: count pairs now, set capacity = slack * count."""
+    if not skin > 0:
+        raise ValueError(f"skin: must be > 0, got {skin}")
+    if not slack >= 1:
+        raise ValueError(f"slack: must be >= 1, got {slack}")
+    probe = rebuild(positions, cell, diameters, skin, 1)
+    cap = max(min_capacity, int(np.ceil(int(probe.n_pairs) * slack)))
+    return rebuild(positions, cell, diameters, skin, cap)
+
+
+def grow(nl: NeighborList, positions, cell, diameters, slack: float = 1.5) -> NeighborList:
+    """Host-side reallocation after an overflow."""
+    return allocate(positions, cell, diameters, float(nl.skin), slack)

@@ -1,0 +1,263 @@
+"""Energy minimisation: jax-md FIRE, polished by Newton steps on the assembled Hessian.
+
+Convergence criterion (documented contract). With mean_F = (1/N) sum_i |F_i| and the
+force scale f_s = mean |g_b| over the bonds that carry force (contacts and springs),
+
+    converged  <=>  mean_F <= min(atol, rtol * f_s)       (atol = 5e-13, rtol = 1e-9)
+
+``atol`` is the paper's absolute 5e-13 (Methods); the relative part takes over when the
+forces themselves are tiny (kappa_m = 1e-7 networks at small strain carry spring forces
+~1e-11, which an absolute 5e-13 does not resolve). ``max_force`` is reported too.
+
+Algorithm (each stage a ``lax.while_loop``, so it jits and vmaps):
+
+1. FIRE (Bitzek et al., PRL 97, 170201 (2006)) from :func:`jax_md.minimize.fire_descent`,
+   its step applied as given; its state is created here with float64 dt/alpha (jax-md's
+   ``init`` stores them in the smallest dtype that holds the literal, e.g. float16). FIRE
+   runs until mean_F <= newton_rtol * f_s (the basin is found), or convergence.
+2. Newton polish: solve H d = F with the assembled Hessian (:mod:`jaxcomposite.linsolve`,
+   dense or block-Jacobi CG), step R + d, accept if mean_F decreased (otherwise halve, up to
+   4 times; if still no decrease go back to FIRE with a 10x tighter switch). Near a
+   minimum Newton converges quadratically, so 2-4 steps take 1e-7 to 1e-16 relative.
+
+The neighbour list (if any) is checked against its skin at every FIRE iteration and
+Newton step and rebuilt on device; a capacity overflow stops the loop, and the host
+wrapper :func:`relax` reallocates and resumes. Non-convergence is returned in
+:class:`RelaxInfo` (``converged=False``), never hidden.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax_md import minimize
+
+from . import hessian as hs
+from . import linsolve
+from . import neighbors as nb
+from ._state import State
+from .energy import Pairs, energy, hertz_pair, spring_bond
+
+Array = jnp.ndarray
+
+
+class RelaxInfo(NamedTuple):
+    iterations: Array  # FIRE iterations
+    force_evals: Array  # FIRE force evaluations + Newton (force + Hessian) evaluations
+    newton_steps: Array
+    mean_force: Array
+    max_force: Array
+    force_scale: Array
+    tolerance: Array
+    converged: Array
+    rebuilds: Array
+    overflow: Array
+
+
+class RelaxParams(NamedTuple):
+    atol: float = 5e-13
+    rtol: float = 1e-9
+    max_iter: int = 200_000
+    dt_start: float = 0.1
+    dt_max: float = 1.0
+    newton: bool = True
+    newton_rtol: float = 1e-6
+    newton_max: int = 20
+    solver: str = "auto"
+
+
+def _pairs_of(nl, n):
+    return nl.pairs if nl is not None else nb.all_pairs(n)
+
+
+def force_scale(state: State, pairs: Pairs, R: Array) -> Array:
+    """Mean |g_b| over force-carrying bonds (contacts with overlap, springs)."""
+    from .contacts import pair_vectors
+
+    dr = pair_vectors(state, pairs, R)
+    sig = 0.5 * (state.diameters[pairs.idx[:, 0]] + state.diameters[pairs.idx[:, 1]])
+    with jax.numpy_dtype_promotion("standard"):
+        g = jax.vmap(jax.grad(hertz_pair))(dr, sig, pairs.valid)
+    mags = [jnp.linalg.norm(g, axis=-1)]
+    if state.springs.shape[-2]:
+        sp = Pairs(state.springs, jnp.ones(state.springs.shape[:1], bool))
+        drs = pair_vectors(state, sp, R)
+        eps = state.kappa_m * state.spring_weights
+        gs = jax.vmap(jax.grad(spring_bond))(drs, state.rest_lengths, eps)
+        mags.append(jnp.linalg.norm(gs, axis=-1))
+    m = jnp.concatenate(mags)
+    on = m > 0
+    return jnp.sum(m) / jnp.maximum(jnp.sum(on), 1).astype(m.dtype)
+
+
+def _relax_core(state: State, nl, p: RelaxParams):
+    n, d = state.positions.shape
+    use_nl = nl is not None
+    d_max = jnp.max(state.diameters)
+
+    def force_fn(R, pairs=None, **unused):
+        return -jax.grad(lambda r: energy(state, pairs, positions=r))(R)
+
+    init_unused, apply_fn = minimize.fire_descent(
+        force_fn, lambda R, dR, **kw: R + dR, dt_start=p.dt_start, dt_max=p.dt_max
+    )
+
+    def fresh_fire(R, pairs):
+        F = force_fn(R, pairs)
+        f64 = jnp.float64
+        return minimize.FireDescentState(
+            R, jnp.zeros_like(R), F, jnp.ones((), f64), jnp.asarray(p.dt_start, f64),
+            jnp.asarray(0.1, f64), jnp.zeros((), jnp.int32)
+        )
+
+    def mean_max(F):
+        m = jnp.linalg.norm(F, axis=-1)
+        return jnp.mean(m), jnp.max(m)
+
+    def maybe_update(nl_, R, rebuilds):
+        if not use_nl:
+            return nl_, rebuilds
+        stale = nb.is_stale(nl_, R, state.cell, d_max)
+        nl_ = jax.lax.cond(
+            stale,
+            lambda: nb.rebuild(R, state.cell, state.diameters, nl_.skin, nl_.pairs.idx.shape[0]),
+            lambda: nl_,
+        )
+        return nl_, rebuilds + stale.astype(jnp.int32)
+
+    def pairs_(nl_):
+        return nl_.pairs if use_nl else nb.all_pairs(n)
+
+    def overflow_(nl_):
+        return nl_.overflow if use_nl else jnp.asarray(False)
+
+    R0 = state.positions
+    fs0 = force_scale(state, pairs_(nl), R0)
+    tol0 = jnp.minimum(p.atol, p.rtol * fs0)
+
+    # carry: R, fire, nl, it, evals, newton_steps, rebuilds, switch, fs, tol, done
+    def fire_stage(c):
+        R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
+
+        def cond(cc):
+            fire, nl_, it, rb = cc
+            mf, _ = mean_max(fire.force)
+            target = jnp.maximum(tol, switch * fs) if p.newton else tol
+            return (mf > target) & (it < p.max_iter) & ~overflow_(nl_)
+
+        def body(cc):
+            fire, nl_, it, rb = cc
+            nl_, rb = maybe_update(nl_, fire.position, rb)
+            with jax.numpy_dtype_promotion("standard"):  # jax-md FIRE keeps f16 constants
+                fire = apply_fn(fire, pairs=pairs_(nl_))
+            return fire, nl_, it + 1, rb
+
+        fire = fresh_fire(R, pairs_(nl_))
+        fire, nl_, it2, rb = jax.lax.while_loop(cond, body, (fire, nl_, it, rb))
+        ev = ev + (it2 - it) + 1
+        return fire.position, fire, nl_, it2, ev, ns, rb, switch, fs, tol
+
+    def newton_stage(c):
+        R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
+
+        def cond(cc):
+            R, nl_, ns_local, ok, mf = cc
+            return ok & (mf > tol) & (ns_local < p.newton_max) & ~overflow_(nl_)
+
+        def body(cc):
+            R, nl_, k, ok, mf = cc
+            pr = pairs_(nl_)
+            b = hs.bonds(state, pr, positions=R)
+            F = hs.bond_forces(b, n)
+            act = jnp.trace(hs.diagonal_blocks(b, n), axis1=-2, axis2=-1) > 0
+            delta, _ = linsolve.solve(b, F, act, method=p.solver, rtol=1e-12)
+
+            def try_step(s):
+                Rn = R + s * delta
+                return Rn, mean_max(force_fn(Rn, pr))[0]
+
+            def ls_cond(lc):
+                s, Rn, mfn, j = lc
+                return (mfn >= mf) & (j < 5)
+
+            def ls_body(lc):
+                s, Rn, mfn, j = lc
+                s = 0.5 * s
+                Rn, mfn = try_step(s)
+                return s, Rn, mfn, j + 1
+
+            Rn, mfn = try_step(1.0)
+            s, Rn, mfn, j = jax.lax.while_loop(ls_cond, ls_body, (1.0, Rn, mfn, 0))
+            good = mfn < mf
+            R = jnp.where(good, Rn, R)
+            nl2, _ = maybe_update(nl_, R, 0)
+            return R, nl2, k + 1, good, jnp.where(good, mfn, mf)
+
+        mf0, _ = mean_max(force_fn(R, pairs_(nl_)))
+        R, nl_, k, ok, mf = jax.lax.while_loop(cond, body, (R, nl_, 0, jnp.asarray(True), mf0))
+        ev = ev + 6 * k
+        # If Newton stalled, demand FIRE get 10x closer before trying again.
+        switch = jnp.where(ok | (mf <= tol), switch, switch * 0.1)
+        return R, fire, nl_, it, ev, ns + k, rb, switch, fs, tol
+
+    def outer_cond(c):
+        R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
+        mf, _ = mean_max(force_fn(R, pairs_(nl_)))
+        return (mf > tol) & (it < p.max_iter) & ~overflow_(nl_) & (switch > 1e-30)
+
+    def outer_body(c):
+        c = fire_stage(c)
+        if p.newton:
+            c = jax.lax.cond(overflow_(c[2]), lambda c: c, newton_stage, c)
+            R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
+            fs = force_scale(state, pairs_(nl_), R)
+            tol = jnp.minimum(p.atol, p.rtol * fs)
+            c = (R, fire, nl_, it, ev, ns, rb, switch, fs, tol)
+        return c
+
+    fire0 = fresh_fire(R0, pairs_(nl))
+    c0 = (R0, fire0, nl, jnp.asarray(0), jnp.asarray(0), jnp.asarray(0), jnp.asarray(0),
+          jnp.asarray(p.newton_rtol, jnp.float64), fs0, tol0)
+    R, fire, nl, it, ev, ns, rb, switch, fs, tol = jax.lax.while_loop(outer_cond, outer_body, c0)
+    F = force_fn(R, pairs_(nl))
+    mf, xf = mean_max(F)
+    fs = force_scale(state, pairs_(nl), R)
+    tol = jnp.minimum(p.atol, p.rtol * fs)
+    info = RelaxInfo(it, ev, ns, mf, xf, fs, tol, mf <= tol, rb, overflow_(nl))
+    return state._replace(positions=R), nl, info
+
+
+relax_core = jax.jit(_relax_core, static_argnames=("p",))
+
+
+def relax(state: State, nl=None, params: RelaxParams | None = None, max_regrow: int = 8,
+          **kwargs):
+    """Minimise the energy of ``state`` (cell fixed). Host wrapper around the jitted core.
+
+    Args:
+      state: initial state; nl: a :class:`~jaxcomposite.neighbors.NeighborList` or None
+      (all pairs); params: :class:`RelaxParams` (or pass its fields as keywords).
+    Returns:
+      (relaxed state, neighbour list, :class:`RelaxInfo`). Overflowing neighbour lists are
+      reallocated and the minimisation resumed (up to ``max_regrow`` times).
+    """
+    p = params if params is not None else RelaxParams(**kwargs)
+    if p.atol < 0 or p.rtol < 0:
+        raise ValueError("atol, rtol: tolerances must be >= 0")
+    if p.max_iter < 1:
+        raise ValueError(f"max_iter: must be >= 1, got {p.max_iter}")
+    total = None
+    for _ in range(max_regrow + 1):
+        state, nl, info = relax_core(state, nl, p)
+        total = info if total is None else info._replace(
+            iterations=total.iterations + info.iterations,
+            force_evals=total.force_evals + info.force_evals,
+            newton_steps=total.newton_steps + info.newton_steps,
+            rebuilds=total.rebuilds + info.rebuilds,
+        )
+        if nl is None or not bool(info.overflow):
+            return state, nl, total
+        nl = nb.grow(nl, state.positions, state.cell, state.diameters)
+    raise RuntimeError("neighbour list kept overflowing; increase skin/slack")

@@ -1,0 +1,152 @@
+"""Observables and exact linear response at a (converged) state (SPEC §3).
+
+With U(Gamma, u) the energy after an incremental simple shear Gamma of the current cell
+(positions moving affinely) plus displacements u, at a force-balanced state:
+
+    tau = (1/V) dU/dGamma                         (positive for a positively sheared solid)
+    sigma = -(1/V) sum_b g_b (x) dr_b              (virial; paper's sign: tau = -sigma_xz,
+                                                    p = tr(sigma)/d = -dU/dV)
+    G = dtau/dGamma = (1/V) (d^2U/dGamma^2 - Xi^T H^+ Xi),  Xi = d^2U/dR dGamma
+    u_na = -H^+ Xi   (minimum norm),   U_na^2 = (1/N) sum_i |u_na,i / <D>|^2
+
+(Maloney & Lemaitre, PRE 74, 016118 (2006); the paper's Methods). H^+ is applied by
+:mod:`jaxcomposite.linsolve` on the complement of translations and free rattlers, so zero
+modes cannot corrupt G. G is the derivative along the quasi-static path of *this*
+deformation (simple shear of the current cell); it is not the symmetric-strain elastic
+constant C_xzxz of jax-md's ``athermal_moduli`` when the state is pre-stressed: with
+the Cauchy stress sigma^c = -sigma (tension positive), dtau/dGamma = C_xzxz + (sigma^c_zz - sigma^c_xx)/2
+... see :func:`athermal_relation` and its test.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import hessian as hs
+from . import linsolve
+from ._state import State
+from .cell import volume
+from .contacts import contact_info
+from .energy import Pairs, energy
+
+Array = jnp.ndarray
+
+
+class Response(NamedTuple):
+    """Everything measured at one state (scalars unless noted).
+
+    energy; stress (d, d) (paper's sign, compression positive); tau; pressure; G; born
+    (1/V d^2U/dGamma^2); u_na (N, d) per unit strain; U_na2; z_nr; n_rattlers;
+    n_contacts; mean_force; max_force; solve (:class:`~jaxcomposite.linsolve.SolveInfo`).
+    """
+
+    energy: Array
+    stress: Array
+    tau: Array
+    pressure: Array
+    G: Array
+    born: Array
+    u_na: Array
+    U_na2: Array
+    z_nr: Array
+    n_rattlers: Array
+    n_contacts: Array
+    mean_force: Array
+    max_force: Array
+    solve: linsolve.SolveInfo
+
+
+def active_particles(state: State, rattler: Array) -> Array:
+    """(N,) bool: particles that carry stiffness: non-rattlers or held by a spring."""
+    n = state.positions.shape[0]
+    held = jnp.zeros((n,), bool)
+    if state.springs.shape[-2]:
+        on = (state.kappa_m * state.spring_weights) > 0
+        held = held.at[state.springs[:, 0]].max(on).at[state.springs[:, 1]].max(on)
+    return held | ~rattler
+
+
+def stress_tau_pressure(b: hs.Bonds, V: Array):
+    sigma = -hs.virial(b) / V
+    sym = 0.5 * (sigma + sigma.T)
+    d = sigma.shape[-1]
+    return sym, -sigma[0, d - 1], jnp.trace(sigma) / d
+
+
+def response(state: State, pairs: Pairs, method: str = "auto", rtol: float = 1e-10,
+             with_G: bool = True) -> Response:
+    """Measure ``state`` as given (no relaxation). Pure; jit/vmap it at the call site.
+
+    Args:
+      state: the composite; pairs: candidate contact pairs covering every contact
+      (e.g. :func:`jaxcomposite.neighbors.all_pairs` or a fresh neighbour list);
+      method: linear solver for H^+ ('auto', 'dense', 'cg'); rtol: its relative tolerance;
+      with_G: False skips the solve (G, u_na, U_na2 set to NaN): "only the moduli asked for".
+    """
+    n, d = state.positions.shape
+    V = volume(state.cell)
+    b = hs.bonds(state, pairs)
+    ci = contact_info(state, pairs)
+    f = hs.bond_forces(b, n)
+    fn = jnp.linalg.norm(f, axis=-1)
+    sigma, tau, p = stress_tau_pressure(b, V)
+    born = hs.shear_born(b) / V
+    if with_G:
+        xi = hs.shear_xi(b, n)
+        act = active_particles(state, ci.rattler)
+        u, info = linsolve.solve(b, -xi, act, method=method, rtol=rtol)
+        G = born + jnp.vdot(xi, u) / V
+        mean_d = jnp.mean(state.diameters)
+        una2 = jnp.mean(jnp.sum((u / mean_d) ** 2, axis=-1))
+    else:
+        nan = jnp.asarray(jnp.nan)
+        u, G, una2 = jnp.full((n, d), jnp.nan), nan, nan
+        info = linsolve.SolveInfo(nan, jnp.asarray(0), jnp.asarray(False))
+    return Response(
+        energy=energy(state, pairs),
+        stress=sigma,
+        tau=tau,
+        pressure=p,
+        G=G,
+        born=born,
+        u_na=u,
+        U_na2=una2,
+        z_nr=ci.z_nr,
+        n_rattlers=ci.n_rattlers,
+        n_contacts=ci.n_contacts,
+        mean_force=jnp.mean(fn),
+        max_force=jnp.max(fn),
+        solve=info,
+    )
+
+
+def affine_energy(state: State, pairs: Pairs, F: Array) -> Array:
+    """U after the affine deformation F of cell and positions (autodiff reference)."""
+    return energy(state, pairs, positions=state.positions @ F.T, cell=F @ state.cell)
+
+
+def athermal_relation(stress_paper: Array, c_xzxz: Array) -> Array:
+    """dtau/dGamma predicted from a symmetric-strain constant C_xzxz under pre-stress.
+
+    For simple shear F = I + Gamma e_x e_z^T the Green-Lagrange strain has
+    E_xz = Gamma/2 and E_zz = Gamma^2/2; the energy density W(E) gives
+    d^2 W/dGamma^2 = C_xzxz + S_zz, where S = dW/dE is the second Piola-Kirchhoff stress,
+    equal at E = 0 to the Cauchy stress sigma^c = -sigma (sigma the paper's, compression
+    positive). Hence, at a force-balanced state, G = C_xzxz - sigma_zz (paper's sign).
+    jax-md's ``athermal_moduli`` returns C in its own normalisation (see the test).
+    """
+    d = stress_paper.shape[-1]
+    return c_xzxz - stress_paper[d - 1, d - 1]
+
+
+def tau_autodiff(state: State, pairs: Pairs) -> Array:
+    """tau = (1/V) dU/dGamma by autodiff of the whole energy (independent check)."""
+    d = state.positions.shape[-1]
+    from .cell import simple_shear
+
+    return jax.grad(lambda g: affine_energy(state, pairs, simple_shear(g, d)))(0.0) / volume(
+        state.cell
+    )
