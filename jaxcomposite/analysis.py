@@ -68,20 +68,26 @@ def _loglog(tau, G):
 
 
 def _window_fits(x, y, lo_idx, hi_idx):
-    """Vectorised least-squares line fits of y(x) over index ranges [lo, hi)."""
-    c = [np.concatenate([[0.0], np.cumsum(v)]) for v in (np.ones_like(x), x, y, x * x, x * y)]
-    n, sx, sy, sxx, sxy = (ci[hi_idx] - ci[lo_idx] for ci in c)
+    """Vectorised least-squares line fits of y(x) over index ranges [lo, hi).
+
+    Returns (slope, slope_se, intercept, intercept_se, n) arrays (prefix sums on
+    centred data; standard errors from the residual variance, NaN for n <= 2).
+    """
+    x0, y0 = (x.mean(), y.mean()) if x.size else (0.0, 0.0)
+    xc, yc = x - x0, y - y0
+    c = [np.concatenate([[0.0], np.cumsum(v)]) for v in (np.ones_like(x), xc, yc, xc * xc,
+                                                         xc * yc, yc * yc)]
+    n, sx, sy, sxx, sxy, syy = (ci[hi_idx] - ci[lo_idx] for ci in c)
     with np.errstate(invalid="ignore", divide="ignore"):
         mx, my = sx / n, sy / n
-        Sxx, Sxy = sxx - n * mx * mx, sxy - n * mx * my
+        Sxx, Sxy, Syy = sxx - n * mx * mx, sxy - n * mx * my, syy - n * my * my
         slope = Sxy / Sxx
-        icpt = my - slope * mx
-    ssr = np.array([np.sum((y[a:b] - icpt[k] - slope[k] * x[a:b]) ** 2)
-                    for k, (a, b) in enumerate(zip(lo_idx, hi_idx, strict=True))])
-    with np.errstate(invalid="ignore", divide="ignore"):
+        ssr = np.maximum(Syy - slope * Sxy, 0.0)
         s2 = np.where(n > 2, ssr / np.maximum(n - 2, 1), np.nan)
         se = np.sqrt(s2 / Sxx)
-        se_i = np.sqrt(s2 * (1.0 / n + mx * mx / Sxx))
+        mxa = mx + x0  # back to uncentred x for the intercept
+        icpt = my + y0 - slope * mxa
+        se_i = np.sqrt(s2 * (1.0 / n + mxa * mxa / Sxx))
     return slope, se, icpt, se_i, n.astype(int)
 
 

@@ -186,10 +186,9 @@ def plot_nonaffinity(curves, dim: int = 2, ax=None, normalise: bool = True,
         _draw_family(axes[1], runs, "z_nr", "G", st[k], 1.0, sc, log=False, show_runs=False)
         kap = (colour_values or {}).get(k, k)
         if _is_num(kap) and kap > 0:
-            z = np.concatenate([_arr(r, "z_nr") for r in runs])
-            u = np.concatenate([_arr(r, "U_na2") for r in runs])
-            o = np.argsort(z)
-            axes[1].plot(z[o], kap * u[o] / 2, color=st[k]["color"], ls="--", lw=0.8)
+            em = an.ensemble_mean([_arr(r, "z_nr") for r in runs],
+                                  [_arr(r, "U_na2") for r in runs], log=False, min_count=1)
+            axes[1].plot(em.grid, kap * em.mean / 2, color=st[k]["color"], ls="--", lw=0.8)
     for a in axes:
         a.axvline(2 * dim, color="0.4", ls=":", lw=1)
         a.set_yscale("log")
