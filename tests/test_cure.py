@@ -143,10 +143,8 @@ def test_invariances():
         assert np.array_equal(voronoi_neighbors(x, cell @ np.linalg.matrix_power(u, 3)), ref)
         # permuting particles permutes the pairs
         perm = rng.permutation(n)
-        inv = np.argsort(perm)
         got = voronoi_neighbors(x[perm], cell)
         assert as_set(np.sort(perm[got], axis=1)) == as_set(ref)
-        assert np.array_equal(inv[perm], np.arange(n))
 
 
 @pytest.mark.parametrize("gamma", [0.0, 0.3, 1.7, 4.0])

@@ -5,11 +5,11 @@ positive (d-1)-measure) -- equivalently, an edge of the Delaunay triangulation -
 by a spring of rest length equal to its current distance (paper: "springs between particles
 that were originally Voronoi neighbours"). The tessellation is the ordinary (unweighted)
 Voronoi tessellation of the *periodic* point set {r_i + cell @ n : n in Z^d} (Okabe, Boots,
-Sugihara & Chiu, *Spatial Tessellations*, 2nd ed., Wiley 2000, ch. 2-3, periodic case §2.4).
+Sugihara & Chiu, *Spatial Tessellations*, 2nd ed., Wiley 2000).
 
 Method (host-side NumPy/SciPy, not traced by JAX):
 
-1. Lattice reduction (LLL, Lenstra-Lenstra-Lovasz 1982; Gauss-Lagrange in 2D) of the cell
+1. Lattice reduction (LLL, Lenstra, Lenstra & Lovasz, Math. Ann. 261, 515 (1982)) of the cell
    basis, so that strongly sheared cells (simple shear Gamma ~ 1 or more) are treated with a
    compact basis. The lattice, hence the periodic point set, is unchanged.
 2. Fractional wrap in the reduced basis, then replication of the points into a padding shell
@@ -32,7 +32,7 @@ jammed, disordered) configurations are unaffected.
 Optional (``diameters=...``): the radical (Laguerre, power) tessellation with weights
 w_i = (D_i/2)^2, whose dual is the regular (weighted Delaunay) triangulation, obtained as the
 lower convex hull of the lifted points (x, |x|^2 - w) (Aurenhammer, SIAM J. Comput. 16, 78
-(1987); Okabe et al. §3.1.4); certification uses orthospheres instead of circumspheres.
+(1987); Okabe et al. 2000); certification uses orthospheres instead of circumspheres.
 """
 
 from __future__ import annotations
@@ -43,13 +43,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import ConvexHull, Delaunay
 
-__all__ = [
-    "reduce_lattice",
-    "min_image_displacements",
-    "voronoi_neighbors",
-    "spring_rest_lengths",
-    "cure",
-]
+__all__ = ["reduce_lattice", "min_image_displacements", "voronoi_neighbors",
+           "spring_rest_lengths", "cure"]
 
 
 def _check_inputs(positions, cell):
