@@ -17,7 +17,7 @@ holds one small HDF5 *part file* per finished run plus a lock file:
   merged into a newer ``R.h5``, so the read is retried. Readers never see a half file.
 
 Keys map to file names by ``/`` -> ``~`` (keys are limited to ``[A-Za-z0-9_.+=,-]`` and
-``/``). One writing process per result file: the writer holds an exclusive ``flock`` on
+``/``, no component starting with ``.``). One writing process per result file: the writer holds an exclusive ``flock`` on
 ``R.h5.parts/.lock`` (released by the kernel when the process dies, SIGKILL included).
 """
 
@@ -46,7 +46,7 @@ CURVES = ("strain", "tau", "pressure", "G", "z_nr", "n_rattlers", "energy", "U_n
           "mean_force")
 RUN_ATTRS = ("kappa_m", "phi", "phi_eq", "seed", "dim", "n", "direction")
 PACKAGES = ("jaxcomposite", "jax", "jaxlib", "jax_md", "numpy", "h5py")
-_KEY_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+=,-]*")
+_KEY_RE = re.compile(r"[A-Za-z0-9_+=,-][A-Za-z0-9_.+=,-]*")
 _TMP_RE = re.compile(r"\.(?:part|merge|new)-(\d+)-")
 
 
@@ -62,7 +62,7 @@ def check_key(key: str) -> str:
         if not _KEY_RE.fullmatch(c) or c in ("states", "extra"):
             raise ValueError(
                 f"run_key: {key!r} is invalid; use '/'-separated components of "
-                "[A-Za-z0-9_.+=,-] starting with a letter or digit (not 'states'/'extra')"
+                "[A-Za-z0-9_.+=,-], not starting with '.' (nor 'states'/'extra')"
             )
     return key
 

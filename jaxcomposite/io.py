@@ -167,7 +167,7 @@ def load_state(group_or_path, path_in_file: str = "/") -> State:
                 if name in g and np.size(g[name]) > 0:
                     raise StateFileError(f"{where}: dataset {name!r} given without 'springs'")
         a = g.attrs
-        d = np.shape(pos)[-1] if np.ndim(pos) == 2 else None
+        d = np.shape(pos)[-1] if np.ndim(pos) == 2 and np.shape(pos)[-1] in (2, 3) else None
         if "dim" in a and d is not None and int(np.ravel(a["dim"])[0]) != d:
             raise StateFileError(
                 f"{where}: attribute dim = {_store.pyval(a['dim'])} but positions has shape "
