@@ -28,7 +28,7 @@ from .plots_snapshots import min_image_segments, new_axes, plot_force_network, \
 
 __all__ = ["save", "plot_stiffening", "plot_znr", "plot_nonaffinity", "plot_alpha_map",
            "plot_asymmetry", "plot_multiaxial", "plot_force_network", "plot_nonaffine_field",
-           "plot_results_file", "min_image_segments"]
+           "plot_results_file", "read_runs", "group_runs", "min_image_segments"]
 
 CURVE_NAMES = ("strain", "tau", "pressure", "G", "z_nr", "n_rattlers", "energy", "U_na2",
                "mean_force")
@@ -83,20 +83,25 @@ def _styles(keys, colour_values=None, linestyles=None, name="kappa_m"):
     return out
 
 
+def _ok(x, y, logx, logy):
+    return np.isfinite(x) & np.isfinite(y) & ((x > 0) | (not logx)) & ((y > 0) | (not logy))
+
+
 def _draw_family(ax, runs, xname, yname, style, xscale=1.0, yscale=1.0, log=True,
-                 show_runs=True):
+                 show_runs=True, logy=None):
+    logy = log if logy is None else logy
     xs = [_arr(r, xname) * xscale for r in runs]
     ys = [_arr(r, yname) * yscale for r in runs]
     if show_runs and len(runs) > 1:
         for x, y in zip(xs, ys, strict=True):
-            ok = (x > 0) & (y > 0) if log else np.isfinite(x) & np.isfinite(y)
+            ok = _ok(x, y, log, logy)
             ax.plot(x[ok], y[ok], color=style["color"], ls=style["ls"], lw=0.5, alpha=0.3)
     if len(runs) == 1:
         x, y = xs[0], ys[0]
-        ok = (x > 0) & (y > 0) if log else np.isfinite(x) & np.isfinite(y)
+        ok = _ok(x, y, log, logy)
         ax.plot(x[ok], y[ok], color=style["color"], ls=style["ls"], label=style["label"])
         return x[ok], y[ok]
-    em = an.ensemble_mean(xs, ys, log=log)
+    em = an.ensemble_mean(xs, ys, log=log, logy=logy)
     ok = np.isfinite(em.mean)
     ax.errorbar(em.grid[ok], em.mean[ok], yerr=em.sem[ok], color=style["color"],
                 ls=style["ls"], marker="o", ms=2.5, capsize=1.5, lw=1.2, label=style["label"])
@@ -162,7 +167,7 @@ def plot_znr(curves, dim: int = 2, ax=None, normalise: bool = True, name: str = 
     for k, v in curves.items():
         runs = _runs(v)
         _draw_family(axes[0], runs, "strain", "z_nr", st[k], log=False)
-        _draw_family(axes[1], runs, "tau", "z_nr", st[k], sc, 1.0, log=True)
+        _draw_family(axes[1], runs, "tau", "z_nr", st[k], sc, 1.0, log=True, logy=False)
     for a in axes:
         a.axhline(2 * dim, color="0.4", ls="--", lw=1, label=r"$z_{iso}$")
         a.set_ylabel(r"$z_{nr}$")
@@ -296,9 +301,23 @@ def _attr(v):
     return v.item() if isinstance(v, np.generic) else v
 
 
-def read_runs(path):
+def _orient(cur):
+    """Express tau and strain along the shear direction: a run whose median nonzero
+    value is negative (an L run stored with lab-frame signs) is negated."""
+    for n in ("tau", "strain"):
+        v = cur.get(n)
+        if v is not None:
+            nz = v[np.isfinite(v) & (v != 0)]
+            if nz.size and np.median(nz) < 0:
+                cur[n] = -v
+    return cur
+
+
+def read_runs(path, orient: bool = True):
     """All runs of a SPEC §6 result file: list of (group name, attrs, curves) with the
-    groups found at any depth (a run group holds at least strain, tau and G)."""
+    groups found at any depth (a run group holds at least strain, tau and G). With
+    ``orient``, tau and strain of each run are made positive along its shear direction
+    (see :func:`_orient`)."""
     import h5py
 
     out = []
@@ -307,6 +326,7 @@ def read_runs(path):
         if isinstance(obj, h5py.Group) and all(
                 n in obj and isinstance(obj[n], h5py.Dataset) for n in _REQUIRED):
             cur = {n: np.asarray(obj[n][()], float) for n in CURVE_NAMES if n in obj}
+            cur = _orient(cur) if orient else cur
             out.append((name, {k: _attr(v) for k, v in obj.attrs.items()}, cur))
 
     with h5py.File(path, "r") as f:
@@ -314,20 +334,26 @@ def read_runs(path):
     return out
 
 
-def plot_results_file(path, out_dir, ignore=("seed",)):
-    """Stiffening (G~ vs tau~, ensemble means +- s.e.), z_nr and U_na^2 figures of a
-    result file; PNGs written to ``out_dir``; returns their paths.
+_PER_RUN = ("seed", "sample", "run_index", "written_utc", "host", "versions", "wall_s",
+            "elapsed_s", "created")
 
-    Runs are grouped by all attributes except ``ignore`` (samples of one parameter
-    point are averaged). If only kappa_m varies, families are keyed by kappa_m; else by
-    a label of the varying attributes, coloured by kappa_m, L (direction -1) dashed.
+
+def group_runs(runs, ignore=_PER_RUN):
+    """Group ``read_runs`` output into families for the plotting functions.
+
+    Runs are grouped by all attributes except ``ignore`` and ``version*`` ones
+    (per-sample and provenance attributes: seed, host, written_utc, ...), so that the
+    samples of one parameter point are averaged. If only kappa_m varies, families are
+    keyed by kappa_m; else by a label of the varying attributes, coloured by kappa_m,
+    L runs (direction -1) dashed.
+
+    Returns:
+        (curves, colour_values, linestyles, dim) ready for e.g. :func:`plot_stiffening`.
     """
-    runs = read_runs(path)
-    if not runs:
-        raise ValueError(f"{path}: no run groups with datasets {', '.join(_REQUIRED)}")
     groups: dict = {}
     for _, attrs, cur in runs:
-        key = tuple(sorted((k, v) for k, v in attrs.items() if k not in ignore))
+        key = tuple(sorted((k, v) for k, v in attrs.items()
+                           if k not in ignore and not k.startswith("version")))
         groups.setdefault(key, []).append(cur)
     params = [dict(k) for k in groups]
     varying = sorted({n for p in params for n in p if any(q.get(n) != p.get(n)
@@ -336,15 +362,27 @@ def plot_results_file(path, out_dir, ignore=("seed",)):
     dim = int(dims.pop()) if len(dims) == 1 else 2
     if varying in ([], ["kappa_m"]) and all(_is_num(p.get("kappa_m")) for p in params):
         curves = {float(p["kappa_m"]): g for p, g in zip(params, groups.values(), strict=True)}
-        cv = ls = None
-    else:
-        curves, cv, ls = {}, {}, {}
-        for p, g in zip(params, groups.values(), strict=True):
-            lbl = ", ".join(f"{n}={p.get(n)}" for n in varying)
-            curves[lbl] = g
-            if _is_num(p.get("kappa_m")):
-                cv[lbl] = float(p["kappa_m"])
-            ls[lbl] = "--" if p.get("direction") == -1 else "-"
+        return dict(sorted(curves.items())), None, None, dim
+    curves, cv, ls = {}, {}, {}
+    for p, g in sorted(zip(params, groups.values(), strict=True), key=lambda t: str(t[0])):
+        lbl = ", ".join(f"{n}={p.get(n)}" for n in varying)
+        curves[lbl] = g
+        if _is_num(p.get("kappa_m")):
+            cv[lbl] = float(p["kappa_m"])
+        ls[lbl] = "--" if p.get("direction") == -1 else "-"
+    return curves, cv, ls, dim
+
+
+def plot_results_file(path, out_dir, ignore=_PER_RUN):
+    """Stiffening (G~ vs tau~, ensemble means +- s.e.), z_nr and U_na^2 figures of a
+    result file; PNGs ``stiffening.png``, ``z_nr.png``, ``nonaffinity.png`` written to
+    ``out_dir`` (the last two when the curves exist); returns their paths. Runs found
+    anywhere in the file (:func:`read_runs`), grouped by :func:`group_runs`.
+    """
+    runs = read_runs(path)
+    if not runs:
+        raise ValueError(f"{path}: no run groups with datasets {', '.join(_REQUIRED)}")
+    curves, cv, ls, dim = group_runs(runs, ignore)
     os.makedirs(out_dir, exist_ok=True)
     paths = [save(plot_stiffening(curves, colour_values=cv, linestyles=ls),
                   os.path.join(out_dir, "stiffening.png"))]

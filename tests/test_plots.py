@@ -149,6 +149,8 @@ def test_plot_results_file(tmp_path):
     write_results(h5)
     runs = plots.read_runs(h5)
     assert len(runs) == 6
+    curves, _, _, _ = plots.group_runs(runs)
+    assert list(curves) == [1e-7, 1e-6] and all(len(v) == 3 for v in curves.values())
     depths = {name.count("/") for name, _, _ in runs}
     assert depths == {0, 2}
     paths = plots.plot_results_file(h5, tmp_path / "figs")
@@ -164,11 +166,22 @@ def test_plot_results_file_mixed_directions(tmp_path):
         for i, (d, seed) in enumerate([(1, 0), (1, 1), (-1, 0), (-1, 1)]):
             g = f.create_group(f"runs/{i}")
             for name, v in run(1e-7, seed + 10 * (d < 0)).items():
-                g.create_dataset(name, data=v)
+                # L runs stored with lab-frame signs: negative strain and stress
+                g.create_dataset(name, data=d * v if name in ("strain", "tau") else v)
             g.attrs.update(dict(kappa_m=1e-7, phi=0.885, phi_eq=0.86, seed=seed, dim=2,
-                                n=64, direction=d, gamma_prep=0.05))
+                                n=64, direction=d, gamma_prep=0.05,
+                                written_utc=f"2025-01-0{i + 1}", host=f"node{i}"))
+    runs = plots.read_runs(h5)
+    for _, attrs, cur in runs:
+        assert np.all(cur["tau"] >= 0) and np.all(cur["strain"] >= 0)
+    assert len(plots.read_runs(h5, orient=False)) == 4
     paths = plots.plot_results_file(h5, tmp_path / "rl")
     assert len(paths) == 3
+    # provenance attributes do not split ensembles: two families (R, L), both averaged
+    curves, cv, ls, dim = plots.group_runs(runs)
+    assert sorted(curves) == ["direction=-1", "direction=1"] and dim == 2
+    assert all(len(v) == 2 for v in curves.values())
+    assert ls == {"direction=-1": "--", "direction=1": "-"}
     for p in paths:
         assert_png(p)
     with pytest.raises(ValueError):
