@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import datetime
 import fcntl
+import functools
 import hashlib
 import json
 import os
@@ -324,14 +325,19 @@ def spec_hash(spec: dict) -> str:
     return hashlib.sha256(spec_json(spec).encode()).hexdigest()
 
 
-def package_versions() -> dict[str, str]:
-    out = {}
+@functools.lru_cache(maxsize=1)
+def _versions() -> tuple:
+    out = []
     for p in PACKAGES:
         try:
-            out[p] = version(p)
+            out.append((p, version(p)))
         except PackageNotFoundError:
-            out[p] = "not installed"
-    return out
+            out.append((p, "not installed"))
+    return tuple(out)
+
+
+def package_versions() -> dict[str, str]:
+    return dict(_versions())
 
 
 def now_utc() -> str:
@@ -464,7 +470,7 @@ def read_tree(g) -> dict:
 
 
 def is_run(g) -> bool:
-    return all(isinstance(g.get(n), h5py.Dataset) for n in CURVES)
+    return all(g.get(n, getclass=True) is h5py.Dataset for n in CURVES)
 
 
 def walk(g, only_runs_group=False):
@@ -480,9 +486,10 @@ def walk(g, only_runs_group=False):
             name = grp.name
             pre = "/" + RUNS + "/"
             yield (name[len(pre):] if name.startswith(pre) else name), grp
-        for k, child in grp.items():
-            if isinstance(child, h5py.Group) and not (run and k in ("states", "extra")):
-                stack.append(child)
+        for k in grp:
+            if not (run and (k in ("states", "extra") or k in CURVES)) and grp.get(
+                    k, getclass=True) is h5py.Group:
+                stack.append(grp[k])
 
 
 def curves(g) -> dict:

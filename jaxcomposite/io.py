@@ -92,35 +92,36 @@ def write_state(group_or_path, state: State, **attrs) -> None:
 
     A path is opened in append mode: other content is kept, state datasets already there
     are replaced. ``attrs`` are extra group attributes (``kappa_m``/``dim`` are reserved).
-    The state is validated with :func:`make_state` first. Shapes: module docstring.
+    Shapes are checked and values must be finite (what is written loads back).
 
     >>> write_state("s.h5", s, phi=0.84)          # doctest: +SKIP
     """
     bad = {"kappa_m", "dim"} & set(attrs)
     if bad:
         raise ValueError(f"write_state: attribute(s) {sorted(bad)} are set from the state")
-    sp = np.asarray(state.springs)
-    m = sp.shape[0] if sp.ndim == 2 else -1
-    if np.ndim(state.positions) != 2 or m < 0:
-        raise ValueError("write_state: expected one (unbatched) State")
-    s = make_state(state.positions, state.diameters, state.cell,
-                   sp if m else None, state.rest_lengths if m else None,
-                   float(state.kappa_m) if m else 0.0, state.spring_weights if m else None)
+    arr = {k: np.asarray(getattr(state, k)) for k in STATE_DATASETS}
+    pos, sp = arr["positions"], arr["springs"]
+    n, d = pos.shape if pos.ndim == 2 else (0, 0)
+    m = sp.shape[0] if sp.ndim == 2 and sp.shape[1] == 2 else -1
+    want = {"positions": (n, d), "diameters": (n,), "cell": (d, d), "springs": (m, 2),
+            "rest_lengths": (m,), "spring_weights": (m,)}
+    if d not in (2, 3) or m < 0 or any(arr[k].shape != w for k, w in want.items()):
+        raise ValueError("write_state: expected one (unbatched) State with consistent "
+                         f"shapes, got { {k: v.shape for k, v in arr.items()} }")
+    for k, v in arr.items():
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"write_state: {k} contains NaN or infinite values")
+    s = {k: v.astype(np.int64 if k == "springs" else np.float64) for k, v in arr.items()}
+    kappa = float(state.kappa_m) if m else 0.0
     with _root(group_or_path, "a") as g:
         for name in STATE_DATASETS:
             if name in g:
                 del g[name]
-        g.create_dataset("positions", data=np.asarray(s.positions))
-        g.create_dataset("diameters", data=np.asarray(s.diameters))
-        g.create_dataset("cell", data=np.asarray(s.cell))
-        if m:
-            g.create_dataset("springs", data=np.asarray(s.springs, np.int64))
-            g.create_dataset("rest_lengths", data=np.asarray(s.rest_lengths))
-            w = np.asarray(s.spring_weights)
-            if not np.all(w == 1.0):
-                g.create_dataset("spring_weights", data=w)
-        g.attrs["kappa_m"] = float(s.kappa_m) if m else 0.0
-        g.attrs["dim"] = int(s.dim)
+        for k in STATE_DATASETS:
+            if k in STATE_REQUIRED or m and (k != "spring_weights" or np.any(s[k] != 1.0)):
+                g.create_dataset(k, data=s[k])
+        g.attrs["kappa_m"] = kappa
+        g.attrs["dim"] = d
         for k, v in attrs.items():
             g.attrs[k] = _store.attr_value(k, v)
 

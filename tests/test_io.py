@@ -294,7 +294,7 @@ WRITER = textwrap.dedent("""
     import sys, numpy as np, jaxcomposite as jc
     from jaxcomposite import io
     path, total, ratio = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
-    spec = {"name": "kill-test", "total": total}
+    spec = {"name": "kill-test"}
     rng = np.random.default_rng(0)
     n = 400
     s = jc.make_state(rng.uniform(0, 20, (n, 2)), np.ones(n), 20 * np.eye(2),
@@ -328,39 +328,53 @@ def _check_complete(path, must_have):
         assert f.attrs["spec_hash"]
     done = io.finished_runs(path)
     assert must_have <= done, must_have - done  # no reported run lost
-    for key in done:
+    runs = {k: (a, c) for k, a, c in io.iter_runs(path)}
+    assert set(runs) == done
+    for key, (attrs, curves) in runs.items():
+        i = int(key.split("/r")[1])
+        assert set(curves) == set(io.CURVES)
+        assert {len(v) for v in curves.values()} == {50 + i % 7}, key
+        assert np.all(curves["tau"] == i) and attrs["seed"] == i
+    for key in sorted(done)[-5:] + sorted(done)[:3]:  # full reads incl. the states
         r = io.read_run(path, key)
         i = int(key.split("/r")[1])
-        lengths = {len(v) for v in r.curves.values()}
-        assert lengths == {50 + i % 7}, (key, lengths)
-        assert np.all(r.curves["tau"] == i) and r.attrs["seed"] == i
-        assert [st for st, _ in r.states] == [0, 49 + i % 7]
+        assert [st for st, _ in r.states] == [0, 49 + i % 7] and r.states[1][1].n == 400
     return done
+
+
+def _kill_when(proc, path, moment, rnd):
+    """SIGKILL the writer at a random time, or as soon as a merge / part write is seen."""
+    if moment == "random":
+        time.sleep(rnd.uniform(0.1, 0.7))
+    else:
+        d, t0 = str(path) + ".parts", time.time()
+        while time.time() - t0 < 10 and not any(
+                n.startswith(f".{moment}-") for n in os.listdir(d)):
+            pass
+    os.kill(proc.pid, signal.SIGKILL)
+    out, _ = proc.communicate()
+    assert proc.returncode == -signal.SIGKILL
+    return {line.strip() for line in out.splitlines() if line.strip()}
 
 
 def test_sigkill_at_random_moments_loses_nothing(tmp_path):
     path = tmp_path / "killed.h5"
     rnd = random.Random(1234)
-    total, reported = 400, set()
-    for _ in range(4):
+    total, reported = 100_000, set()
+    for moment in ("random", "merge", "part", "random", "merge"):
         proc = _start_writer(tmp_path, path, total, ratio=0.05)
-        time.sleep(rnd.uniform(0.2, 1.2))
-        os.kill(proc.pid, signal.SIGKILL)
-        out, _ = proc.communicate()
-        assert proc.returncode == -signal.SIGKILL
-        reported |= {line.strip() for line in out.splitlines() if line.strip()}
+        reported |= _kill_when(proc, path, moment, rnd)
         done = _check_complete(path, reported)
-    assert len(done) < total  # the kills did interrupt the scan
-    # continue after the last kill: resume to the end and merge everything
-    proc = _start_writer(tmp_path, path, total, ratio=0.05)
-    out, err = proc.communicate(timeout=120)
+    # the writer goes in order: continue after the last kill for 10 more runs
+    stop = len(done) + 10
+    proc = _start_writer(tmp_path, path, stop, ratio=0.05)
+    out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     done = _check_complete(path, reported)
-    assert len(done) == total
+    assert done == {f"g{i % 3}/r{i:04d}" for i in range(stop)}
     assert not os.path.exists(str(path) + ".parts")  # temporaries of killed writers gone
     with h5py.File(path, "r") as f:
-        n = sum(len(f[f"runs/g{j}"]) for j in range(3))
-    assert n == total
+        assert sum(len(f[f"runs/g{j}"]) for j in range(3)) == stop
 
 
 def test_readable_while_writing(tmp_path):
