@@ -59,9 +59,12 @@ def packing_like(rng, n, d, gamma=0.0, phi=0.45):
     return np.array(pts) @ F.T, np.array(ds), F @ (L * np.eye(d))
 
 
-def reference_pairs(x, cell, reps):
+def reference_pairs(x, cell, reps=None):
     """Periodic Voronoi neighbours via Voronoi ridges of a (2 reps + 1)^d replication."""
     n, d = x.shape
+    if reps is None:  # one image layer suffices when every height is >= 4 mean spacings
+        h = 1 / np.linalg.norm(np.linalg.inv(cell), axis=1)
+        reps = 1 if h.min() > 4 * (abs(np.linalg.det(cell)) / n) ** (1 / d) else 2
     s = x @ np.linalg.inv(cell).T
     s -= np.floor(s)
     shifts = np.array(list(itertools.product(range(-reps, reps + 1), repeat=d)))
@@ -88,8 +91,8 @@ CASES = [
     (2, 25, "jitter", 0.9, 2),
     (3, 125, "jitter", 0.9, 2),
     (3, 250, "shear", 0.0, 1),
-    (3, 250, "shear", 0.3, 2),
-    (3, 250, "shear", 0.9, 2),
+    (3, 250, "shear", 0.3, None),
+    (3, 250, "shear", 0.9, None),
     (3, 250, "shear", 1.7, 2),
     (3, 600, "pure", 0.3, 1),
 ]
@@ -123,7 +126,7 @@ def test_matches_independent_voronoi_packing(d, gamma):
     rng = np.random.default_rng(7 + d)
     x, dia, cell = packing_like(rng, 250 if d == 2 else 200, d, gamma)
     got = voronoi_neighbors(x, cell)
-    assert as_set(got) == as_set(reference_pairs(x, cell, 1 if d == 2 else 2))
+    assert as_set(got) == as_set(reference_pairs(x, cell))
 
 
 def test_invariances():
@@ -265,6 +268,14 @@ def test_bad_input():
         voronoi_neighbors(dup, cell)
     with pytest.raises(ValueError, match="too small"):
         voronoi_neighbors(random_points(rng, 3, np.eye(2)), np.eye(2))
+    y = random_points(rng, 12, 3 * np.eye(3))
+    with pytest.raises(ValueError, match="too small"):
+        voronoi_neighbors(y, 3 * np.eye(3))
+    with pytest.warns(UserWarning, match="too small"):
+        e = voronoi_neighbors(y, 3 * np.eye(3), strict=False)
+    assert np.all(e[:, 0] < e[:, 1]) and len(np.unique(e, axis=0)) == len(e)
+    r = spring_rest_lengths(y, 3 * np.eye(3), e)
+    assert np.allclose(r, brute_min_image(y, 3 * np.eye(3), e))
     with pytest.raises(ValueError, match="pairs"):
         min_image_displacements(x, cell, np.array([[0, 25]]))
     st = jc.make_state(x, np.ones(25), cell)

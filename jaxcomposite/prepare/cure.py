@@ -20,8 +20,10 @@ Method (host-side NumPy/SciPy, not traced by JAX):
    Delaunay simplex) and no original point may be a hull vertex; otherwise ``pad`` grows and
    the triangulation is redone. Hence the result does not depend on a guessed cut-off.
 5. Edges are mapped back to (i, j, lattice shift); the pair must be the unique minimum image
-   (|r_ij| < lambda_1/2, lambda_1 the shortest lattice vector, >= the smallest cell height),
-   otherwise a ValueError says the cell is too small.
+   with margin: |r_ij| < h_min/2, h_min the smallest height of the reduced cell (<= lambda_1,
+   the shortest lattice vector). Then the minimum image is unique and is also what rounding
+   of fractional coordinates in the reduced cell gives (as the energy code does); otherwise
+   a ValueError says the cell is too small.
 
 Degeneracies: for exactly co-circular (co-spherical) points, e.g. a perfect lattice, the
 Delaunay triangulation is not unique and Qhull breaks the tie arbitrarily (and possibly
@@ -38,6 +40,7 @@ lower convex hull of the lifted points (x, |x|^2 - w) (Aurenhammer, SIAM J. Comp
 from __future__ import annotations
 
 import itertools
+import warnings
 
 import jax.numpy as jnp
 import numpy as np
@@ -116,13 +119,6 @@ def _heights(b):
     return 1.0 / np.linalg.norm(np.linalg.inv(b), axis=1)
 
 
-def _shortest_vector_length(b):
-    """lambda_1 of a reduced basis by enumeration of coefficients in {-2..2}^d."""
-    d = b.shape[1]
-    ns = np.array([n for n in itertools.product(range(-2, 3), repeat=d) if any(n)])
-    return float(np.min(np.linalg.norm(ns @ b.T, axis=1)))
-
-
 def _min_image(delta, b):
     """Exact minimum images of displacement rows ``delta`` (M, d) in lattice basis ``b``."""
     binv = np.linalg.inv(b)
@@ -189,7 +185,9 @@ def _circumballs(x, w, wmax):
     return x[:, 0, :] + cen, np.sqrt(np.maximum(rho2 + wmax, 0.0))
 
 
-def voronoi_neighbors(positions, cell, *, diameters=None, max_tries: int = 8) -> np.ndarray:
+def voronoi_neighbors(
+    positions, cell, *, diameters=None, strict: bool = True, max_tries: int = 8
+) -> np.ndarray:
     """Voronoi neighbours (Delaunay edges) of a periodic point set.
 
     Args:
@@ -197,6 +195,8 @@ def voronoi_neighbors(positions, cell, *, diameters=None, max_tries: int = 8) ->
       cell: ``(d, d)`` lattice vectors as columns (any non-singular, sheared basis).
       diameters: optional ``(N,)`` positive diameters: use the radical (Laguerre) tessellation
         with weights (D_i/2)^2 instead of the plain Voronoi one (default, as in the paper).
+      strict: if False, a cell too small for the minimum-image check below only warns
+        (the pair is kept once; its spring then acts along the minimum image).
       max_tries: number of padding enlargements before giving up.
 
     Returns:
@@ -207,7 +207,7 @@ def voronoi_neighbors(positions, cell, *, diameters=None, max_tries: int = 8) ->
     Raises:
       ValueError: bad shapes / non-finite input / singular cell, coincident points, or a cell
         too small for a unique minimum image of every neighbour pair
-        (need |r_ij| < lambda_1 / 2; lambda_1 >= smallest cell height).
+        (need |r_ij| < h_min / 2, h_min the smallest height of the LLL-reduced cell).
     """
     pos, c = _check_inputs(positions, cell)
     n, d = pos.shape
@@ -288,18 +288,21 @@ def voronoi_neighbors(positions, cell, *, diameters=None, max_tries: int = 8) ->
     trip = np.unique(np.concatenate([i[:, None], j[:, None], t], axis=1), axis=0)
     pairs = np.unique(trip[:, :2], axis=0)
     vec = (s[trip[:, 1]] + trip[:, 2:] - s[trip[:, 0]]) @ b.T
-    lam1 = _shortest_vector_length(b)
+    hmin = float(np.min(h))
     length = np.linalg.norm(vec, axis=1)
-    if len(pairs) != len(trip) or np.any(2.0 * length >= lam1):
-        raise ValueError(
+    if len(pairs) != len(trip) or np.any(2.0 * length >= hmin):
+        msg = (
             f"cell: too small for a unique minimum image of every Voronoi pair (longest "
-            f"neighbour distance {length.max():.4g} >= lambda_1/2 = {lam1 / 2:.4g}, half the "
-            f"shortest lattice vector); use a larger cell / more particles"
+            f"neighbour distance {length.max():.4g} >= {hmin / 2:.4g}, half the smallest "
+            f"height of the reduced cell); use a larger cell / more particles"
         )
+        if strict:
+            raise ValueError(msg + " or strict=False")
+        warnings.warn(msg, stacklevel=2)
     return pairs.astype(np.int64)
 
 
-def cure(state, kappa_m, *, weighted: bool = False):
+def cure(state, kappa_m, *, weighted: bool = False, strict: bool = True):
     """Cure the matrix: springs between current Voronoi neighbours (SPEC §4 step 4).
 
     Args:
@@ -307,6 +310,8 @@ def cure(state, kappa_m, *, weighted: bool = False):
       kappa_m: matrix stiffness eps_m / eps_p (dimensionless), finite and >= 0.
       weighted: use the radical (Laguerre) tessellation with the state's diameters instead
         of the paper's plain Voronoi tessellation.
+      strict: passed to :func:`voronoi_neighbors` (False: warn instead of raising on
+        cells too small for a unique minimum image).
 
     Returns:
       ``state._replace(springs, rest_lengths, kappa_m, spring_weights)`` with springs
@@ -328,7 +333,8 @@ def cure(state, kappa_m, *, weighted: bool = False):
         sp = np.zeros((0, 2), np.int64)
         rl = np.zeros((0,), np.float64)
     else:
-        sp = voronoi_neighbors(pos, c, diameters=state.diameters if weighted else None)
+        dia = np.asarray(state.diameters) if weighted else None
+        sp = voronoi_neighbors(pos, c, diameters=dia, strict=strict)
         rl = spring_rest_lengths(pos, c, sp)
     return state._replace(
         springs=jnp.asarray(sp, dtype=jnp.int64),
