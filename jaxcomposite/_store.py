@@ -256,27 +256,32 @@ def merge(path, check_part=None) -> int:
     return len(parts)
 
 
-def snapshot(path, visit, retries: int = 50) -> dict:
+def snapshot(path, visit) -> dict:
     """Consistent read of main file + pending parts.
 
     ``visit(h5file) -> dict`` extracts what is wanted from one file (keys are run keys);
-    the main file wins over parts on duplicate keys.
+    the main file wins over parts on duplicate keys. Parts are listed *before* the main
+    file is opened; a listed part that vanished was merged into a newer main file, which
+    is then read once more (the main file only grows), so at most two main reads.
     """
     path = os.fspath(path)
-    for _ in range(retries):
-        parts = list_parts(path)  # listed BEFORE opening the main file: see module doc
+    parts = list_parts(path)
+    with h5py.File(path, "r") as f:
+        out = visit(f)
+    gone = False
+    for key, p in sorted(parts.items()):
+        if key not in out:
+            try:
+                with h5py.File(p, "r") as pf:
+                    for k, v in visit(pf).items():
+                        out.setdefault(k, v)
+            except FileNotFoundError:
+                gone = True
+    if gone:
         with h5py.File(path, "r") as f:
-            out = visit(f)
-        try:
-            for key, p in sorted(parts.items()):
-                if key not in out:
-                    with h5py.File(p, "r") as pf:
-                        for k, v in visit(pf).items():
-                            out.setdefault(k, v)
-        except FileNotFoundError:
-            continue  # merged meanwhile: reread the newer main file
-        return out
-    raise RuntimeError(f"results file {path!r}: could not get a consistent read")
+            newer = visit(f)
+        out = {**out, **newer}
+    return out
 
 
 # ------------------------------------------------------------- values and provenance
@@ -476,8 +481,8 @@ def is_run(g) -> bool:
 def walk(g, only_runs_group=False):
     """Yield (key, group) of every run group at or below ``g`` (not inside a run's
     ``states``/``extra``). Key: path below ``/runs/``, else the absolute HDF5 path."""
-    stack = [g["/" + RUNS]] if only_runs_group else [g]
-    if only_runs_group and not isinstance(stack[0], h5py.Group):
+    stack = [g.get("/" + RUNS)] if only_runs_group else [g]
+    if not isinstance(stack[0], h5py.Group):
         return
     while stack:
         grp = stack.pop()

@@ -249,6 +249,9 @@ class ResultStore:
             self.attrs = root
             self.spec = json.loads(root["spec"])
             if mode != "r":
+                for part in _store.list_parts(self.path).values():  # stale foreign parts?
+                    with h5py.File(part, "r") as pf:
+                        self._check_part(pf)
                 self._done = finished_runs(self.path)
                 self._pending = _store.pending_bytes(self.path)
                 self._maybe_merge()

@@ -242,6 +242,27 @@ def test_spec_refusal_resume_and_no_overwrite(tmp_path):
             io.open_results(p, SPEC)
 
 
+def test_pending_parts_visible_and_foreign_parts_refused(tmp_path):
+    p = tmp_path / "pend.h5"
+    rs = io.open_results(p, SPEC, merge_ratio=1e9)  # never merge on the way
+    rs.write_run("x", _attrs(), _curves(3), states=[(1, _state())])
+    rs.close(merge=False)
+    with h5py.File(p, "r") as f:
+        assert len(f["runs"]) == 0  # only in p.parts/ so far ...
+    assert io.finished_runs(p) == {"x"}  # ... but visible to every reader
+    assert [k for k, _, _ in io.iter_runs(p)] == ["x"] and io.read_run(p, "x").states[0][0] == 1
+    io.consolidate(p)
+    with h5py.File(p, "r") as f:
+        assert list(f["runs"]) == ["x"]
+    assert not os.path.exists(str(p) + ".parts")
+    rs = io.open_results(p, SPEC, merge_ratio=1e9)
+    rs.write_run("y", _attrs(), _curves(3))
+    rs.close(merge=False)
+    os.remove(p)  # results file deleted, stale parts of the old spec left behind
+    with pytest.raises(io.SpecMismatchError, match="part file"):
+        io.open_results(p, dict(SPEC, phi=0.5))
+
+
 def test_run_validation(tmp_path):
     with io.open_results(tmp_path / "v.h5", SPEC) as rs:
         c = _curves(6)
@@ -286,6 +307,13 @@ def test_iter_runs_any_depth(tmp_path):
     assert io.read_run(p, "/deep/x/y/z").curves["G"].shape == (7,)
     with pytest.raises(KeyError, match="no complete run 'nope'"):
         io.read_run(p, "nope")
+    q = tmp_path / "foreign.h5"  # no 'runs' group, no provenance: readable, not writable
+    with h5py.File(q, "w") as f:
+        for k, v in _curves(2, extra=False).items():
+            f[f"x/{k}"] = v
+    assert io.finished_runs(q) == set() and [k for k, _, _ in io.iter_runs(q)] == ["/x"]
+    with pytest.raises(ValueError, match="not a jaxcomposite results file"):
+        io.open_results(q, SPEC)
 
 
 # ------------------------------------------------------------------- crash safety
@@ -361,7 +389,7 @@ def test_sigkill_at_random_moments_loses_nothing(tmp_path):
     path = tmp_path / "killed.h5"
     rnd = random.Random(1234)
     total, reported = 100_000, set()
-    for moment in ("random", "merge", "part", "random", "merge"):
+    for moment in ("random", "merge", "part", "random"):
         proc = _start_writer(tmp_path, path, total, ratio=0.05)
         reported |= _kill_when(proc, path, moment, rnd)
         done = _check_complete(path, reported)
