@@ -14,11 +14,13 @@ holds one small HDF5 *part file* per finished run plus a lock file:
   A run present both in ``R.h5`` and as a part (kill between rename and delete) is the
   same data; the next merge drops the part.
 * Readers list the parts *before* opening ``R.h5``; a listed part that vanished was
-  merged into a newer ``R.h5``, so the read is retried. Readers never see a half file.
+  merged into a newer ``R.h5``, which is then read once more (``R.h5`` only grows), so
+  no finished run is missed, nothing is retried forever, and no half file is ever seen.
 
 Keys map to file names by ``/`` -> ``~`` (keys are limited to ``[A-Za-z0-9_.+=,-]`` and
-``/``, no component starting with ``.``). One writing process per result file: the writer holds an exclusive ``flock`` on
-``R.h5.parts/.lock`` (released by the kernel when the process dies, SIGKILL included).
+``/``, no component starting with ``.``). One writing process per result file: the
+writer holds an exclusive ``flock`` on ``R.h5.parts/.lock`` for its lifetime (released
+by the kernel when the process dies, SIGKILL included); readers take no lock.
 """
 
 from __future__ import annotations
@@ -421,6 +423,23 @@ def check_run_attrs(attrs: dict) -> dict:
     if not _is_num(dirn) or float(dirn) not in (1.0, -1.0):
         raise ValueError(f"attrs: direction must be +1 or -1, got {dirn!r}")
     out["direction"] = int(dirn)
+    return out
+
+
+def check_states(states, attrs: dict, length: int) -> list:
+    """``[(step, State)]`` with integer ``0 <= step < length`` and the run's (n, dim)."""
+    from ._state import State
+
+    out = []
+    for step, st in states:
+        if not isinstance(st, State):
+            raise TypeError(f"states: expected (step, State) pairs, got {type(st)}")
+        if not _is_num(step) or int(step) != step or not 0 <= step < length:
+            raise ValueError(f"states: step {step!r} outside [0, {length}) of the curves")
+        if st.dim != attrs["dim"] or st.n != attrs["n"]:
+            raise ValueError(f"states: state at step {step} has (n, dim) = "
+                             f"({st.n}, {st.dim}), attrs say ({attrs['n']}, {attrs['dim']})")
+        out.append((int(step), st))
     return out
 
 

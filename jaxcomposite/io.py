@@ -196,7 +196,6 @@ def load_state(group_or_path, path_in_file: str = "/") -> State:
         return s
 
 
-
 # ---------------------------------------------------------------------- result files
 
 
@@ -256,7 +255,7 @@ class ResultStore:
                 self._pending = _store.pending_bytes(self.path)
                 self._maybe_merge()
         except BaseException:
-            self._release()
+            self._release(remove_dir=True)
             raise
 
     def _release(self, remove_dir=False):
@@ -295,24 +294,12 @@ class ResultStore:
         key = _store.check_key(run_key)
         a = _store.check_run_attrs(attrs)
         c = _store.check_curves(curves)
-        length = len(c["strain"])
-        sts = []
-        for item in states:
-            step, st = item
-            if not isinstance(st, State):
-                raise TypeError(f"states: expected (step, State) pairs, got {type(st)}")
-            if int(step) != step or not 0 <= step < length:
-                raise ValueError(f"states: step {step!r} outside [0, {length}) of the curves")
-            if st.dim != a["dim"] or st.n != a["n"]:
-                raise ValueError(f"states: state at step {step} has (n, dim) = "
-                                 f"({st.n}, {st.dim}), attrs say ({a['n']}, {a['dim']})")
-            sts.append((int(step), st))
+        sts = _store.check_states(states, a, len(c["strain"]))
         if key in self._done:
             raise ValueError(f"run {key!r} is already finished in {self.path!r}; "
                              "not overwriting (skip it on resume: finished_runs)")
-        a.setdefault("written_utc", _store.now_utc())
-        a.setdefault("host", socket.gethostname())
-        a.setdefault("versions", json.dumps(_store.package_versions(), sort_keys=True))
+        a = {"written_utc": _store.now_utc(), "host": socket.gethostname(),
+             "versions": json.dumps(_store.package_versions(), sort_keys=True), **a}
 
         def fill(g):
             for k, v in a.items():
@@ -410,8 +397,11 @@ def iter_runs(path):
     own hierarchy); key is the path below ``/runs/``, else the absolute group path.
     ``curves`` holds every 1-D dataset of the group with the length of ``strain``.
     """
-    got = _store.snapshot(path, lambda f: {
-        k: ({a: _store.pyval(v) for a, v in g.attrs.items()}, _store.curves(g)) for k, g in _store.walk(f)})
+    def visit(f):
+        return {k: ({a: _store.pyval(v) for a, v in g.attrs.items()}, _store.curves(g))
+                for k, g in _store.walk(f)}
+
+    got = _store.snapshot(path, visit)
     for k in sorted(got):
         yield (k, *got[k])
 
