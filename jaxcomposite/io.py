@@ -137,6 +137,9 @@ def load_state(group_or_path, path_in_file: str = "/") -> State:
       StateFileError (a KeyError and ValueError): missing or inconsistent data, naming
       the file, the group and the dataset; ValueError/TypeError from :func:`make_state`
       (bad shapes, values), prefixed with the file and group.
+
+    >>> s = load_state("prepared.h5")                                # doctest: +SKIP
+    >>> s0 = load_state("results.h5", "runs/k0.1/s1/+/states/step_0")  # doctest: +SKIP
     """
     with _root(group_or_path, "r") as root:
         fname = root.file.filename

@@ -224,6 +224,7 @@ def test_spec_refusal_resume_and_no_overwrite(tmp_path):
     with pytest.raises(io.SpecMismatchError, match=r"different spec.*differing keys: \['phi'\]"):
         io.open_results(p, other)
     assert p.read_bytes() == before  # untouched
+    assert not os.path.exists(str(p) + ".parts")  # and nothing left beside it
     with pytest.raises(FileExistsError):
         io.open_results(p, SPEC, mode="x")
     # same spec (keys in another order) resumes
