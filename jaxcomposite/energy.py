@@ -97,13 +97,17 @@ def spring_bond(dr: Array, length: Array, epsilon: Array, **unused) -> Array:
 def hertz_energy(positions: Array, cell: Array, diameters: Array, pairs: Pairs | None = None):
     """Total Hertz contact energy. ``pairs=None``: all pairs (jax-md ``smap.pair``)."""
     disp = periodic_displacement(cell)
-    if pairs is None:
-        fn = smap.pair(hertz_pair, disp, sigma=diameters)
-        return fn(positions, sigma=diameters)
-    fn = smap.bond(
-        hertz_pair, disp, sigma=(lambda a, b: 0.5 * (a + b), diameters), valid=pairs.valid
-    )
-    return fn(positions, bonds=pairs.idx, sigma=diameters, valid=pairs.valid)
+    # jax-md mixes float32 constants internally (e.g. smap's diagonal mask); scope the
+    # promotion here, not only in energy(), so this public function also works when the
+    # caller runs with jax_numpy_dtype_promotion="strict" (found by the test-suite).
+    with jax.numpy_dtype_promotion("standard"):
+        if pairs is None:
+            fn = smap.pair(hertz_pair, disp, sigma=diameters)
+            return fn(positions, sigma=diameters)
+        fn = smap.bond(
+            hertz_pair, disp, sigma=(lambda a, b: 0.5 * (a + b), diameters), valid=pairs.valid
+        )
+        return fn(positions, bonds=pairs.idx, sigma=diameters, valid=pairs.valid)
 
 
 def spring_energy(positions: Array, cell: Array, state: State):
@@ -112,8 +116,9 @@ def spring_energy(positions: Array, cell: Array, state: State):
         return jnp.zeros((), positions.dtype)
     eps = state.kappa_m * state.spring_weights
     disp = periodic_displacement(cell)
-    fn = smap.bond(spring_bond, disp, length=state.rest_lengths, epsilon=eps)
-    return fn(positions, bonds=state.springs, length=state.rest_lengths, epsilon=eps)
+    with jax.numpy_dtype_promotion("standard"):  # as in hertz_energy
+        fn = smap.bond(spring_bond, disp, length=state.rest_lengths, epsilon=eps)
+        return fn(positions, bonds=state.springs, length=state.rest_lengths, epsilon=eps)
 
 
 def energy(state: State, pairs: Pairs | None = None, positions=None, cell=None) -> Array:
