@@ -1,0 +1,122 @@
+"""Tests of the hard-sphere swap Monte Carlo (prepare/hardsphere.py).
+
+Statistical tests use fixed seeds; tolerances are the reference EOS accuracy plus three
+standard errors of the block averages.
+"""
+
+import numpy as np
+import pytest
+
+import jaxcomposite  # noqa: F401  (x64)
+from jaxcomposite.prepare.hardsphere import (
+    count_overlaps,
+    eos_polydisperse,
+    hard_sphere_liquid,
+    pair_correlation,
+)
+from jaxcomposite.prepare.sizes import packing_fraction, sample_diameters
+
+PHI_2D = 0.6
+
+
+@pytest.fixture(scope="module")
+def runs_2d():
+    D = sample_diameters(11, 256, 2)
+    out = {}
+    for q in (0.0, 0.2):
+        out[q] = hard_sphere_liquid(5, D, PHI_2D, 2, n_sweeps=1500, n_equil_sweeps=300,
+                                    swap_fraction=q, n_snapshots=6)
+    return D, out
+
+
+def test_bad_input_before_work():
+    D = sample_diameters(0, 256, 2)
+    with pytest.raises(ValueError, match="phi_eq"):
+        hard_sphere_liquid(0, D, 0.95, 2)
+    with pytest.raises(ValueError, match="phi_eq"):
+        hard_sphere_liquid(0, D, 0.0, 2)
+    with pytest.raises(ValueError, match="dim"):
+        hard_sphere_liquid(0, D, 0.5, 4)
+    with pytest.raises(ValueError, match="swap_fraction"):
+        hard_sphere_liquid(0, D, 0.5, 2, swap_fraction=1.5)
+    with pytest.raises(ValueError, match="n_sweeps"):
+        hard_sphere_liquid(0, D, 0.5, 2, n_sweeps=0)
+    with pytest.raises(ValueError, match="seed"):
+        hard_sphere_liquid(-3, D, 0.5, 2)
+    with pytest.raises(ValueError, match="diameters"):
+        hard_sphere_liquid(0, np.array([1.0, np.nan, 1.0]), 0.5, 2)
+    with pytest.raises(ValueError, match="too small"):
+        hard_sphere_liquid(0, sample_diameters(0, 8, 2), 0.5, 2)
+
+
+def test_count_overlaps_minimum_image_and_sheared_cell():
+    D = np.array([1.0, 1.0, 1.0])
+    cell = np.eye(2) * 10.0
+    pos = np.array([[0.2, 5.0], [9.4, 5.0], [5.0, 5.0]])  # 0-1 overlap across the boundary
+    assert count_overlaps(pos, D, cell) == 1
+    pos[1, 0] = 9.2  # exactly at contact (r = 1.0): not an overlap
+    assert count_overlaps(pos + 1e-9, D, cell) == 0 or count_overlaps(pos, D, cell) == 0
+    sheared = np.array([[10.0, 3.0], [0.0, 10.0]])
+    pos = np.array([[1.0, 0.2], [1.0 + 3.0 - 0.5, 9.9], [6.0, 5.0]])  # image via shear
+    assert count_overlaps(pos, D, sheared) == 1
+
+
+def test_no_overlaps_and_state(runs_2d):
+    D, out = runs_2d
+    for q, (pos, cell, dg) in out.items():
+        assert pos.shape == (256, 2) and cell.shape == (2, 2)
+        assert abs(packing_fraction(D, cell) - PHI_2D) < 1e-12
+        assert dg.n_overlaps == 0 and count_overlaps(pos, D, cell) == 0
+        assert dg.snapshots.shape == (6, 256, 2)
+        for snap in dg.snapshots:
+            assert count_overlaps(snap, D, cell) == 0
+        assert dg.n_skipped_passes == 0
+        assert 0.25 < dg.accept_displacement < 0.45
+        assert dg.trial_moves > 1500 * 256
+        assert np.all(np.isfinite(dg.compressibility))
+    assert out[0.2][2].accept_swap > 0.05
+
+
+def test_pressure_with_without_swap_and_eos(runs_2d):
+    D, out = runs_2d
+    z_ref = eos_polydisperse(PHI_2D, D, 2)
+    za, zb = out[0.0][2], out[0.2][2]
+    err = np.hypot(za.z_err, zb.z_err)
+    assert abs(za.z_mean - zb.z_mean) < 3 * err + 0.02 * z_ref
+    for z in (za, zb):  # SYH quoted accuracy ~1-2 % at phi = 0.6
+        assert abs(z.z_mean - z_ref) < 0.025 * z_ref + 3 * z.z_err
+
+
+def test_gr_with_without_swap(runs_2d):
+    D, out = runs_2d
+    gs = []
+    for q in (0.0, 0.2):
+        pos, cell, dg = out[q]
+        g = np.mean([pair_correlation(s, D, cell, 4.0, 40)[1] for s in dg.snapshots], 0)
+        gs.append(g)
+        r = pair_correlation(dg.snapshots[0], D, cell, 4.0, 40)[0]
+        assert np.all(g[r < 0.6] == 0)  # hard core: no pair closer than D_min ~ 0.69
+    r_mask = r > 0.6
+    assert np.mean(np.abs(gs[0][r_mask] - gs[1][r_mask])) < 0.08
+    # scaled-gap distributions near contact agree (normalised per configuration)
+    ha = out[0.0][2].gap_hist / out[0.0][2].n_gap_configs
+    hb = out[0.2][2].gap_hist / out[0.2][2].n_gap_configs
+    assert abs(ha[:8].sum() - hb[:8].sum()) < 0.1 * hb[:8].sum()
+
+
+def test_decorrelation_diagnostics(runs_2d):
+    _, out = runs_2d
+    dg = out[0.2][2]
+    assert dg.fs.shape == dg.msd.shape == dg.sweeps.shape
+    assert np.all(np.diff(dg.sweeps) > 0)
+    assert np.isfinite(dg.tau_alpha_sweeps) and dg.tau_alpha_sweeps < 500
+    assert dg.msd[-1] > 1.0  # a fluid: particles travel more than a diameter
+
+
+def test_bmcsl_3d():
+    D = sample_diameters(2, 400, 3)
+    phi = 0.40
+    pos, cell, dg = hard_sphere_liquid(1, D, phi, 3, n_sweeps=800, n_equil_sweeps=200)
+    assert dg.n_overlaps == 0 and count_overlaps(pos, D, cell) == 0
+    z_ref = eos_polydisperse(phi, D, 3)
+    assert abs(dg.z_mean - z_ref) < 0.025 * z_ref + 3 * dg.z_err
