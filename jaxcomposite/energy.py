@@ -77,11 +77,12 @@ def hertz_pair(dr: Array, sigma: Array, valid: Array | None = None, **unused) ->
     Args:
       dr: ``(..., d)`` displacements; sigma: ``(...)`` contact distances D_ij;
       valid: optional ``(...)`` mask (padding pairs contribute 0).
-    All derivatives are finite at contact and at r = 0 (double-where guard).
+    All derivatives are finite at contact and at r = 0 (double-where guard; at r = 0 the
+    energy is the maximal 2/5 and the force is set to 0: self pairs are masked by the maps).
     """
-    r, nonzero = _safe_norm(dr)
+    r, _ = _safe_norm(dr)
     x = 1.0 - r / sigma
-    on = (x > 0) & nonzero
+    on = x > 0  # coincident particles (r = 0) keep the full overlap energy 2/5
     if valid is not None:
         on = on & valid
     xs = jnp.where(on, x, 1.0)

@@ -11,6 +11,7 @@ forces themselves are tiny (kappa_m = 1e-7 networks at small strain carry spring
 
 Algorithm (each stage a ``lax.while_loop``, so it jits and vmaps):
 
+0. Newton steps first (stage 2 below); if they stall, FIRE takes over, then Newton again.
 1. FIRE (Bitzek et al., PRL 97, 170201 (2006)) from :func:`jax_md.minimize.fire_descent`,
    its step applied as given; its state is created here with float64 dt/alpha (jax-md's
    ``init`` stores them in the smallest dtype that holds the literal, e.g. float16). FIRE
@@ -63,33 +64,51 @@ class RelaxParams(NamedTuple):
     dt_start: float = 0.1
     dt_max: float = 1.0
     newton: bool = True
-    newton_rtol: float = 1e-6
+    newton_rtol: float = 1e-3
     newton_max: int = 20
     solver: str = "auto"
+    u_floor: float = 1e-30
+    newton_max_step: float = 0.05
 
 
 def _pairs_of(nl, n):
     return nl.pairs if nl is not None else nb.all_pairs(n)
 
 
-def force_scale(state: State, pairs: Pairs, R: Array) -> Array:
-    """Mean |g_b| over force-carrying bonds (contacts with overlap, springs)."""
+def force_scale(state: State, pairs: Pairs, R: Array) -> tuple[Array, Array]:
+    """(f_s, k_s): mean |g_b| and mean ||K_b|| over the bonds that carry force."""
     from .contacts import pair_vectors
 
     dr = pair_vectors(state, pairs, R)
     sig = 0.5 * (state.diameters[pairs.idx[:, 0]] + state.diameters[pairs.idx[:, 1]])
     with jax.numpy_dtype_promotion("standard"):
         g = jax.vmap(jax.grad(hertz_pair))(dr, sig, pairs.valid)
+        K = jax.vmap(jax.hessian(hertz_pair))(dr, sig, pairs.valid)
     mags = [jnp.linalg.norm(g, axis=-1)]
+    ks = [jnp.linalg.norm(K, axis=(-2, -1))]
     if state.springs.shape[-2]:
         sp = Pairs(state.springs, jnp.ones(state.springs.shape[:1], bool))
         drs = pair_vectors(state, sp, R)
         eps = state.kappa_m * state.spring_weights
         gs = jax.vmap(jax.grad(spring_bond))(drs, state.rest_lengths, eps)
+        Ks = jax.vmap(jax.hessian(spring_bond))(drs, state.rest_lengths, eps)
         mags.append(jnp.linalg.norm(gs, axis=-1))
+        ks.append(jnp.linalg.norm(Ks, axis=(-2, -1)))
     m = jnp.concatenate(mags)
+    k = jnp.concatenate(ks)
     on = m > 0
-    return jnp.sum(m) / jnp.maximum(jnp.sum(on), 1).astype(m.dtype)
+    cnt = jnp.maximum(jnp.sum(on), 1).astype(m.dtype)
+    return jnp.sum(m) / cnt, jnp.sum(jnp.where(on, k, 0.0)) / cnt
+
+
+def tolerance(p: "RelaxParams", fs: Array, ks: Array, R: Array) -> Array:
+    """min(atol, rtol f_s), but never below the round-off floor 16 eps |R|_max k_s.
+
+    Forces are computed from positions quantised at eps |R| (eps = 2.2e-16), so they
+    carry an error ~ eps |R| k_s that no minimiser can remove.
+    """
+    floor = 16.0 * jnp.finfo(R.dtype).eps * jnp.max(jnp.abs(R)) * ks
+    return jnp.maximum(jnp.minimum(p.atol, p.rtol * fs), floor)
 
 
 def _relax_core(state: State, nl, p: RelaxParams):
@@ -97,8 +116,8 @@ def _relax_core(state: State, nl, p: RelaxParams):
     use_nl = nl is not None
     d_max = jnp.max(state.diameters)
 
-    def force_fn(R, pairs=None, **unused):
-        return -jax.grad(lambda r: energy(state, pairs, positions=r))(R)
+    def force_fn(R, pairs=None, scale=1.0, **unused):
+        return -jax.grad(lambda r: energy(state, pairs, positions=r))(R) / scale
 
     init_unused, apply_fn = minimize.fire_descent(
         force_fn, lambda R, dR, **kw: R + dR, dt_start=p.dt_start, dt_max=p.dt_max
@@ -133,29 +152,61 @@ def _relax_core(state: State, nl, p: RelaxParams):
     def overflow_(nl_):
         return nl_.overflow if use_nl else jnp.asarray(False)
 
+    def scale_tol(R, nl_):
+        """(f_s, tolerance); an (essentially) zero-energy state counts as relaxed."""
+        pr = pairs_(nl_)
+        fs, ks = force_scale(state, pr, R)
+        tol = tolerance(p, fs, ks, R)
+        zero = energy(state, pr, positions=R) <= p.u_floor * n
+        return fs, jnp.where(zero, jnp.inf, tol)
+
     R0 = state.positions
-    fs0 = force_scale(state, pairs_(nl), R0)
-    tol0 = jnp.minimum(p.atol, p.rtol * fs0)
+    fs0, tol0 = scale_tol(R0, nl)
 
     # carry: R, fire, nl, it, evals, newton_steps, rebuilds, switch, fs, tol, done
     def fire_stage(c):
+        """FIRE on forces normalised by their current mean, c_n, with mass 1/c_n.
+
+        F' = F/c_n and m' = 1/c_n give F'/m' = F: the trajectory is FIRE's, but the
+        sqrt(|F|^2 + 1e-6) in jax-md's mixing step now sees |F'| ~ 1, so it no longer
+        degrades FIRE into damped MD once |F| << 1e-3. Whenever the mean normalised force
+        has dropped below 1e-2, c_n is renewed (momentum rescaled, velocity kept).
+        """
         R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
+        target = jnp.maximum(tol, switch * fs) if p.newton else tol
 
-        def cond(cc):
-            fire, nl_, it, rb = cc
+        def outer_cond(cc):
+            fire, nl_, it, rb, cn = cc
             mf, _ = mean_max(fire.force)
-            target = jnp.maximum(tol, switch * fs) if p.newton else tol
-            return (mf > target) & (it < p.max_iter) & ~overflow_(nl_)
+            live = energy(state, pairs_(nl_), positions=fire.position) > p.u_floor * n
+            return (mf * cn > target) & (it < p.max_iter) & ~overflow_(nl_) & live
 
-        def body(cc):
-            fire, nl_, it, rb = cc
-            nl_, rb = maybe_update(nl_, fire.position, rb)
-            with jax.numpy_dtype_promotion("standard"):  # jax-md FIRE keeps f16 constants
-                fire = apply_fn(fire, pairs=pairs_(nl_))
-            return fire, nl_, it + 1, rb
+        def outer_body(cc):
+            fire, nl_, it, rb, cn = cc
+            F = fire.force * cn
+            cn_new = jnp.maximum(mean_max(F)[0], 1e-300)
+            fire = fire.set(force=F / cn_new, momentum=fire.momentum * (cn / cn_new),
+                            mass=1.0 / cn_new)
+            stop = jnp.maximum(1e-2, target / cn_new)
+
+            def cond(ci):
+                fire, nl_, it, rb = ci
+                return ((mean_max(fire.force)[0] > stop) & (it < p.max_iter)
+                        & ~overflow_(nl_))
+
+            def body(ci):
+                fire, nl_, it, rb = ci
+                nl_, rb = maybe_update(nl_, fire.position, rb)
+                with jax.numpy_dtype_promotion("standard"):  # jax-md FIRE keeps f16 constants
+                    fire = apply_fn(fire, pairs=pairs_(nl_), scale=cn_new)
+                return fire, nl_, it + 1, rb
+
+            fire, nl_, it, rb = jax.lax.while_loop(cond, body, (fire, nl_, it, rb))
+            return fire, nl_, it, rb, cn_new
 
         fire = fresh_fire(R, pairs_(nl_))
-        fire, nl_, it2, rb = jax.lax.while_loop(cond, body, (fire, nl_, it, rb))
+        cc = (fire, nl_, it, rb, jnp.ones((), jnp.float64))
+        fire, nl_, it2, rb, cn = jax.lax.while_loop(outer_cond, outer_body, cc)
         ev = ev + (it2 - it) + 1
         return fire.position, fire, nl_, it2, ev, ns, rb, switch, fs, tol
 
@@ -174,9 +225,17 @@ def _relax_core(state: State, nl, p: RelaxParams):
             act = jnp.trace(hs.diagonal_blocks(b, n), axis1=-2, axis2=-1) > 0
             delta, _ = linsolve.solve(b, F, act, method=p.solver, rtol=1e-12)
 
+            # Trust region: no particle moves more than max_step <D> in one Newton step.
+            dmax = jnp.max(jnp.linalg.norm(delta, axis=-1))
+            delta = delta * jnp.minimum(1.0, p.newton_max_step / jnp.maximum(dmax, 1e-300))
+            u0 = energy(state, pr, positions=R)
+            slack = 1e-12 * jnp.abs(u0) + 1e-300
+
             def try_step(s):
                 Rn = R + s * delta
-                return Rn, mean_max(force_fn(Rn, pr))[0]
+                ok = energy(state, pr, positions=Rn) <= u0 + slack
+                mfn = mean_max(force_fn(Rn, pr))[0]
+                return Rn, jnp.where(ok, mfn, jnp.inf)
 
             def ls_cond(lc):
                 s, Rn, mfn, j = lc
@@ -208,14 +267,12 @@ def _relax_core(state: State, nl, p: RelaxParams):
         return (mf > tol) & (it < p.max_iter) & ~overflow_(nl_) & (switch > 1e-30)
 
     def outer_body(c):
-        c = fire_stage(c)
-        if p.newton:
-            c = jax.lax.cond(overflow_(c[2]), lambda c: c, newton_stage, c)
+        if p.newton:  # Newton first: from a relaxed state + small affine step it suffices
+            c = newton_stage(c)
             R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
-            fs = force_scale(state, pairs_(nl_), R)
-            tol = jnp.minimum(p.atol, p.rtol * fs)
+            fs, tol = scale_tol(R, nl_)
             c = (R, fire, nl_, it, ev, ns, rb, switch, fs, tol)
-        return c
+        return jax.lax.cond(overflow_(c[2]), lambda c: c, fire_stage, c)
 
     fire0 = fresh_fire(R0, pairs_(nl))
     c0 = (R0, fire0, nl, jnp.asarray(0), jnp.asarray(0), jnp.asarray(0), jnp.asarray(0),
@@ -223,9 +280,9 @@ def _relax_core(state: State, nl, p: RelaxParams):
     R, fire, nl, it, ev, ns, rb, switch, fs, tol = jax.lax.while_loop(outer_cond, outer_body, c0)
     F = force_fn(R, pairs_(nl))
     mf, xf = mean_max(F)
-    fs = force_scale(state, pairs_(nl), R)
-    tol = jnp.minimum(p.atol, p.rtol * fs)
-    info = RelaxInfo(it, ev, ns, mf, xf, fs, tol, mf <= tol, rb, overflow_(nl))
+    fs, tol = scale_tol(R, nl)
+    tol_rep = jnp.where(jnp.isinf(tol), jnp.minimum(p.atol, p.rtol * fs), tol)  # report
+    info = RelaxInfo(it, ev, ns, mf, xf, fs, tol_rep, mf <= tol, rb, overflow_(nl))
     return state._replace(positions=R), nl, info
 
 
