@@ -1,0 +1,181 @@
+"""Parameter scans: spec validation, work units, resumable execution (SPEC §4-§6).
+
+A scan spec (TOML or dict) spans samples x phi_eq x phi x pure_shear x pre_shear x
+training x kappa_m x direction. One *unit of work* is one (preparation, seed, kappa_m,
+direction) curve, written atomically to the result file by
+:class:`jaxcomposite.io.ResultStore` as soon as it finishes; a rerun of the same spec
+skips finished units (resume), and a different spec never overwrites the file.
+Prepared (uncured) packings are cached next to the results (``<results>.cache/``) so an
+interrupted scan does not redo its Monte Carlo either.
+
+Spec keys (types and ranges are checked before any work; unknown keys are errors)::
+
+    dim = 2                 n = 256                 samples = 4        seed = 0
+    phi_eq = [0.80]         phi = [0.84]            kappa_m = [0.0, 1e-6]
+    pure_shear = [0.0]      pre_shear = [0.0]       train_amplitude = [0.0]
+    train_cycles = 0        post_pure_shear = [0.0] directions = [1]
+    strain_min = 1e-4       strain_max = 0.3        strain_points = 30
+    dgamma_max = 2e-3       hs_sweeps = 2000        save_states = [0, -1]
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import sys
+import tomllib
+
+import numpy as np
+
+from . import io
+from . import protocols as pr
+from ._state import State
+from .prepare.cure import cure
+from .prepare.pipeline import PrepareSpec, prepare, validate
+
+DEFAULTS = dict(
+    dim=2, n=256, samples=4, seed=0, phi_eq=[0.80], phi=[0.84], kappa_m=[0.0, 1e-6],
+    pure_shear=[0.0], pre_shear=[0.0], train_amplitude=[0.0], train_cycles=0,
+    post_pure_shear=[0.0], directions=[1], strain_min=1e-4, strain_max=0.3,
+    strain_points=30, dgamma_max=2e-3, hs_sweeps=2000, save_states=[0, -1],
+)
+
+#: The embedded default of ``jaxcomposite demo``: a small 2D stiffening scan (minutes on
+#: 2 CPU cores). phi = 0.84 lies below the jamming point of phi_eq = 0.80 packings at this N,
+#: so the particles shear-jam during the measurement.
+DEMO_SPEC = dict(DEFAULTS, n=128, samples=2, kappa_m=[0.0, 1e-6, 1e-5], strain_points=24,
+                 hs_sweeps=1000, dgamma_max=4e-3)
+
+_LISTS = ("phi_eq", "phi", "kappa_m", "pure_shear", "pre_shear", "train_amplitude",
+          "post_pure_shear", "directions", "save_states")
+_INTS = ("dim", "n", "samples", "seed", "train_cycles", "strain_points", "hs_sweeps")
+_FLOATS = ("strain_min", "strain_max", "dgamma_max")
+
+
+def check_spec(spec: dict) -> dict:
+    """Fill defaults and validate every key; raise ValueError naming the key."""
+    unknown = sorted(set(spec) - set(DEFAULTS))
+    if unknown:
+        raise ValueError(f"scan spec: unknown key(s) {unknown}; valid keys: {sorted(DEFAULTS)}")
+    s = dict(DEFAULTS, **spec)
+    for k in _INTS:
+        if isinstance(s[k], bool) or not isinstance(s[k], int):
+            raise ValueError(f"scan spec: {k} must be an integer, got {s[k]!r}")
+    for k in _FLOATS:
+        if isinstance(s[k], bool) or not isinstance(s[k], (int, float)):
+            raise ValueError(f"scan spec: {k} must be a number, got {s[k]!r}")
+    for k in _LISTS:
+        v = s[k]
+        if not isinstance(v, (list, tuple)):
+            v = [v]
+        if len(v) == 0 and k != "save_states":
+            raise ValueError(f"scan spec: {k} must be a non-empty list")
+        if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+            raise ValueError(f"scan spec: {k} must hold numbers, got {v!r}")
+        s[k] = list(v)
+    if s["samples"] < 1:
+        raise ValueError(f"scan spec: samples must be >= 1, got {s['samples']}")
+    if any(d not in (1, -1) for d in s["directions"]):
+        raise ValueError(f"scan spec: directions must be +1 or -1, got {s['directions']}")
+    if any(not (np.isfinite(k) and k >= 0) for k in s["kappa_m"]):
+        raise ValueError(f"scan spec: kappa_m values must be >= 0, got {s['kappa_m']}")
+    if not 0 < s["strain_min"] < s["strain_max"] <= 2.0:
+        raise ValueError("scan spec: need 0 < strain_min < strain_max <= 2, got "
+                         f"{s['strain_min']}, {s['strain_max']}")
+    if s["strain_points"] < 2:
+        raise ValueError(f"scan spec: strain_points must be >= 2, got {s['strain_points']}")
+    if not 0 < s["dgamma_max"] <= 0.05:
+        raise ValueError(f"scan spec: dgamma_max must lie in (0, 0.05], got {s['dgamma_max']}")
+    for pe, ph, ps, gp, ta, pp in itertools.product(
+            s["phi_eq"], s["phi"], s["pure_shear"], s["pre_shear"], s["train_amplitude"],
+            s["post_pure_shear"]):
+        try:
+            validate(_prep_spec(s, pe, ph, ps, gp, ta, pp, s["seed"]))
+        except ValueError as e:
+            raise ValueError(f"scan spec: {e}") from None
+    return s
+
+
+def load_spec(path) -> dict:
+    """Read and validate a TOML scan spec (keys at the top level or under [scan])."""
+    with open(path, "rb") as f:
+        raw = tomllib.load(f)
+    raw = raw.get("scan", raw)
+    return check_spec(raw)
+
+
+def _prep_spec(s, pe, ph, ps, gp, ta, pp, seed) -> PrepareSpec:
+    return PrepareSpec(dim=s["dim"], n=s["n"], phi_eq=pe, phi=ph, seed=seed, kappa_m=0.0,
+                       pure_shear=ps, pre_shear=gp, train_amplitude=ta,
+                       train_cycles=s["train_cycles"] if ta > 0 else 0, post_pure_shear=pp,
+                       hs_sweeps=s["hs_sweeps"])
+
+
+def units(s: dict):
+    """Yield (prep_key, PrepareSpec, kappa_m, direction, run_key) for every curve."""
+    for pe, ph, ps, gp, ta, pp in itertools.product(
+            s["phi_eq"], s["phi"], s["pure_shear"], s["pre_shear"], s["train_amplitude"],
+            s["post_pure_shear"]):
+        for k in range(s["samples"]):
+            seed = s["seed"] + k
+            ps_ = _prep_spec(s, pe, ph, ps, gp, ta, pp, seed)
+            pkey = (f"phieq{pe:g}_phi{ph:g}_eps{ps:g}_gprep{gp:g}_train{ta:g}x"
+                    f"{ps_.train_cycles}_post{pp:g}")
+            for km in s["kappa_m"]:
+                for d in s["directions"]:
+                    yield pkey, ps_, km, d, f"{pkey}/s{seed}/k{km:g}/{'R' if d > 0 else 'L'}"
+
+
+def _cached_packing(cache_dir, pkey, ps: PrepareSpec, progress) -> State:
+    path = os.path.join(cache_dir, f"{pkey}_s{ps.seed}.h5")
+    if os.path.exists(path):
+        return io.load_state(path, "uncured")
+    prep = prepare(ps, progress=progress)
+    tmp = path + ".tmp"
+    from .prepare.pipeline import write_prepared
+
+    write_prepared(tmp, prep, ps)
+    os.replace(tmp, path)
+    return prep.uncured
+
+
+def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.Context()):
+    """Run (or resume) a scan, writing one result group per finished curve to ``out``."""
+    s = check_spec(spec)
+    strains = pr.log_schedule(s["strain_min"], s["strain_max"], s["strain_points"])
+    n_pts = len(strains)
+    save = sorted({i % n_pts for i in s["save_states"]})
+    cache = out + ".cache"
+    os.makedirs(cache, exist_ok=True)
+    todo = list(units(s))
+    with io.open_results(out, s) as store:
+        done = store.finished_runs()
+        remaining = [u for u in todo if u[4] not in done]
+        if progress:
+            print(f"scan: {len(todo)} curves, {len(todo) - len(remaining)} already done",
+                  file=sys.stderr)
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(remaining), desc="scan curves")
+        for pkey, ps, km, d, key in remaining:
+            packing = _cached_packing(cache, pkey, ps, progress)
+            state = cure(packing, km)
+            if ps.post_pure_shear:
+                state, _, _ = pr.pure_shear(state, ps.post_pure_shear, ctx)
+            curves, saved, _ = pr.shear_curve(state, strains, d, ctx,
+                                              dgamma_max=s["dgamma_max"], save_at=save,
+                                              progress=progress)
+            attrs = dict(kappa_m=km, phi=ps.phi, phi_eq=ps.phi_eq, seed=ps.seed, dim=ps.dim,
+                         n=ps.n, direction=d, pure_shear=ps.pure_shear, pre_shear=ps.pre_shear,
+                         train_amplitude=ps.train_amplitude, train_cycles=ps.train_cycles,
+                         post_pure_shear=ps.post_pure_shear,
+                         n_unconverged=int(np.sum(~curves["converged"].astype(bool))))
+            curves = {k: np.asarray(v, np.float64) for k, v in curves.items()}
+            store.write_run(key, attrs, curves, states=saved)
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+    return out
