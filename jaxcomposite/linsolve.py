@@ -85,7 +85,9 @@ def _block_inverse(b_: hs.Bonds, n: int, active: Array) -> Array:
     eye = jnp.eye(d, dtype=D.dtype)
     tr = jnp.trace(D, axis1=-2, axis2=-1)[:, None, None] / d
     ok = (tr > 0) & active[:, None, None]
-    safe = jnp.where(ok, D + 1e-14 * tr * eye, eye)
+    # eye[None]: explicit leading axis (rank-promotion clean under jax_numpy_rank_promotion
+    # = "raise", which the test-suite enables).
+    safe = jnp.where(ok, D + 1e-14 * tr * eye[None], eye[None])
     return jnp.where(ok, jnp.linalg.inv(safe), 0.0)
 
 

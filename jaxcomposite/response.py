@@ -14,8 +14,8 @@ With U(Gamma, u) the energy after an incremental simple shear Gamma of the curre
 modes cannot corrupt G. G is the derivative along the quasi-static path of *this*
 deformation (simple shear of the current cell); it is not the symmetric-strain elastic
 constant C_xzxz of jax-md's ``athermal_moduli`` when the state is pre-stressed: with
-the Cauchy stress sigma^c = -sigma (tension positive), dtau/dGamma = C_xzxz + (sigma^c_zz - sigma^c_xx)/2
-... see :func:`athermal_relation` and its test.
+the Cauchy stress sigma^c = -sigma (tension positive),
+dtau/dGamma = C_xzxz + (3 sigma^c_zz - sigma^c_xx)/4; see :func:`athermal_relation`.
 """
 
 from __future__ import annotations
@@ -128,18 +128,40 @@ def affine_energy(state: State, pairs: Pairs, F: Array) -> Array:
     return energy(state, pairs, positions=state.positions @ F.T, cell=F @ state.cell)
 
 
-def athermal_relation(stress_paper: Array, c_xzxz: Array) -> Array:
-    """dtau/dGamma predicted from a symmetric-strain constant C_xzxz under pre-stress.
+def athermal_relation(stress_paper: Array, c_xzxz: Array, strain: str = "linear") -> Array:
+    """dtau/dGamma predicted from an elastic constant C_xzxz of a pre-stressed state.
 
-    For simple shear F = I + Gamma e_x e_z^T the Green-Lagrange strain has
-    E_xz = Gamma/2 and E_zz = Gamma^2/2; the energy density W(E) gives
-    d^2 W/dGamma^2 = C_xzxz + S_zz, where S = dW/dE is the second Piola-Kirchhoff stress,
-    equal at E = 0 to the Cauchy stress sigma^c = -sigma (sigma the paper's, compression
-    positive). Hence, at a force-balanced state, G = C_xzxz - sigma_zz (paper's sign).
-    jax-md's ``athermal_moduli`` returns C in its own normalisation (see the test).
+    Derivation. The (relaxed) energy per reference volume is rotation invariant, so it is a
+    function W(E) of the Green-Lagrange strain E = (F^T F - I)/2:
+    W = W0 + S:E + (1/2) E:CC:E, with S = dW/dE the 2nd Piola-Kirchhoff stress, equal at
+    F = I to the Cauchy stress sigma^c = -sigma (sigma the paper's, compression positive).
+
+    * Simple shear F = I + Gamma e_x e_z^T: E_xz = E_zx = Gamma/2, E_zz = Gamma^2/2, so
+      G = d^2W/dGamma^2 = CC_xzxz + S_zz.
+    * jax-md's ``athermal_moduli`` (``strain="linear"``) deforms with the *linear symmetric*
+      strain F = I + gamma (e_x e_z^T + e_z e_x^T) and defines C_xzxz = (1/4) d^2W/dgamma^2
+      (its ``_convert_responses_to_elastic_constants``; normalised by the reference volume,
+      non-affine relaxation included). There E_xz = gamma, E_xx = E_zz = gamma^2/2, so
+      C_xzxz = CC_xzxz + (S_xx + S_zz)/4.
+
+    Hence G = C_xzxz + (3 S_zz - S_xx)/4 = C_xzxz + (sigma_xx - 3 sigma_zz)/4 for jax-md's
+    constant, and G = CC_xzxz - sigma_zz for a Green-Lagrange constant
+    (``strain="green_lagrange"``). (An earlier version returned C_xzxz - sigma_zz for
+    jax-md's C, which is off by (sigma_xx + sigma_zz)/4, i.e. p/2 in an isotropic state.)
+    "x" is axis 0 and "z" the last axis (x-y in 2D); the state must be force balanced.
+
+    Args:
+      stress_paper: ``(d, d)`` stress, paper's sign (``Response.stress``).
+      c_xzxz: the elastic constant C[0, d-1, 0, d-1].
+      strain: ``"linear"`` (jax-md) or ``"green_lagrange"``.
     """
     d = stress_paper.shape[-1]
-    return c_xzxz - stress_paper[d - 1, d - 1]
+    sxx, szz = stress_paper[0, 0], stress_paper[d - 1, d - 1]
+    if strain == "linear":
+        return c_xzxz + 0.25 * (sxx - 3.0 * szz)
+    if strain == "green_lagrange":
+        return c_xzxz - szz
+    raise ValueError(f"strain: must be 'linear' or 'green_lagrange', got {strain!r}")
 
 
 def tau_autodiff(state: State, pairs: Pairs) -> Array:

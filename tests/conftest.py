@@ -11,6 +11,8 @@ Helpers used by several test files are plain functions here (``from conftest imp
 
 from __future__ import annotations
 
+import importlib
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -23,8 +25,8 @@ import pytest  # noqa: E402
 import jaxcomposite as jc  # noqa: E402
 from jaxcomposite import cell as cl  # noqa: E402
 from jaxcomposite import neighbors as nb  # noqa: E402
-from jaxcomposite import relax as rx  # noqa: E402
-from jaxcomposite import response as rs  # noqa: E402
+rx = importlib.import_module("jaxcomposite.relax")  # the module (jc.relax is the function)
+rs = importlib.import_module("jaxcomposite.response")  # the module
 import jaxcomposite.prepare.cure  # noqa: E402,F401
 
 # Strict from here on: everything the package traces in the tests must be promotion-clean.

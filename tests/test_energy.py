@@ -5,6 +5,8 @@ spring code."""
 
 import itertools
 
+import importlib
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,7 +18,7 @@ from jaxcomposite import cell as cl
 from jaxcomposite import energy as en
 from jaxcomposite import hessian as hs
 from jaxcomposite import neighbors as nb
-from jaxcomposite import response as rs
+rs = importlib.import_module("jaxcomposite.response")  # the module
 
 
 def brute_energy(state):
