@@ -53,7 +53,8 @@ class MCState(NamedTuple):
     s: (N, d) fractional positions in [0, 1] (r = L s).   D: (N,) current diameters.
     lab: (N,) int32 index of the input diameter a particle carries (swaps exchange it).
     L: () box side.   delta: () displacement half-width (real units).
-    lam: () growth cap D_i <= lam * D_target.   key: PRNG key.
+    lam: () growth cap D_i <= lam * D_target.
+    rng: (2,) uint64 [seed word, counter] of the splitmix64 stream (:func:`splitmix64`).
     counts: (5,) int64 [disp trials, disp accepted, swap trials, swap accepted, skipped passes].
     """
 
@@ -63,7 +64,7 @@ class MCState(NamedTuple):
     L: jnp.ndarray
     delta: jnp.ndarray
     lam: jnp.ndarray
-    key: jnp.ndarray
+    rng: jnp.ndarray
     counts: jnp.ndarray
 
 
@@ -74,32 +75,20 @@ class Geometry(NamedTuple):
     dim: int
     act: np.ndarray  # (2^d, A) flat ids of the active cells of each colour
     act_coords: np.ndarray  # (2^d, A, d) their integer coordinates
-    nbr: np.ndarray  # (2^d, A, 3^d - 1) flat ids of their neighbour cells
-    stencil: np.ndarray  # (C, 3^d) every cell: itself first, then its neighbours
-    partner_pos: np.ndarray  # (A,) i ^ 1 (i itself for the last of an odd A)
 
 
 def make_geometry(n: int, dim: int) -> Geometry:
+    """Colour classes by coordinate parity, in ``itertools.product((0, 1), repeat=d)``
+    order; cells of a colour in lexicographic order (matches the colour blocks)."""
     if n < 4 or n % 2:
         raise ValueError(f"cell grid: need an even number >= 4 of cells per side, got {n}")
-    shape = (n,) * dim
     coords = np.stack(np.meshgrid(*[np.arange(n)] * dim, indexing="ij"), -1).reshape(-1, dim)
-    offs = np.array([o for o in itertools.product((-1, 0, 1), repeat=dim) if any(o)])
-
-    def flat(c):
-        return np.ravel_multi_index(tuple((c % n).T), shape)
-
-    stencil = np.concatenate([flat(coords)[:, None], np.stack([flat(coords + o) for o in offs], 1)], 1)
-    act, act_coords, nbr = [], [], []
+    act, act_coords = [], []
     for par in itertools.product((0, 1), repeat=dim):
         c = coords[np.all(coords % 2 == np.array(par), axis=1)]
-        act.append(flat(c))
+        act.append(np.ravel_multi_index(tuple(c.T), (n,) * dim))
         act_coords.append(c)
-        nbr.append(np.stack([flat(c + o) for o in offs], 1))
-    A = len(act[0])
-    pp = np.arange(A) ^ 1
-    pp = np.where(pp < A, pp, np.arange(A))
-    return Geometry(n, dim, np.stack(act), np.stack(act_coords), np.stack(nbr), stencil, pp)
+    return Geometry(n, dim, np.stack(act), np.stack(act_coords))
 
 
 @lru_cache(maxsize=None)
@@ -117,149 +106,229 @@ def _bin(s, off, n, dim):
     return jnp.sum(ci * w[None, :], axis=-1)
 
 
-def pair_scan(Gs, GD, Gv, L, stencil, hist_dx, nbins):
-    """All pairs within the 3^d stencil of every cell.
+def pair_scan_local(own, ov, X, Xv, hist_dx, nbins, full=True):
+    """Pairs between the particles of a set of cells and their 3^d stencils.
 
-    Returns per-slot min surface gap ``h = min_j (r_ij - sigma_ij)`` (C, M) (inf if none),
-    the histogram (nbins,) of scaled gaps ``xi = r/sigma - 1`` in bins ``[k, k+1) hist_dx``
-    over unordered pairs, and the number of overlapping unordered pairs (r < sigma).
+    own (A, M, d+2), X (A, 3^d M, d+2) rows [t, D, label] in cell-local real coordinates
+    (the own cell first in X), ov / Xv their valid slots. Returns per-slot min surface gap
+    ``h = min_j (r_ij - sigma_ij)`` (A, M) (inf if none), the histogram (nbins,) of scaled
+    gaps ``xi = r/sigma - 1`` in bins ``[k, k+1) hist_dx`` (unordered pairs: weight 1/2)
+    and the number of overlapping unordered pairs (r < sigma).
     """
-    C, M, d = Gs.shape
-    X = Gs[stencil].reshape(C, -1, d)
-    XD = GD[stencil].reshape(C, -1)
-    Xv = Gv[stencil].reshape(C, -1)
-    dx = _wrap(Gs[:, :, None, :] - X[:, None, :, :]) * L
+    A, M, F = own.shape
+    d = F - 2
+    dx = own[:, :, None, :d] - X[:, None, :, :d]
     r2 = jnp.sum(dx * dx, axis=-1)
-    self_ = (jnp.arange(M)[:, None] == jnp.arange(X.shape[1])[None, :])[None]
-    valid = Gv[:, :, None] & Xv[:, None, :] & ~self_
-    sig = 0.5 * (GD[:, :, None] + XD[:, None, :])
+    self_ = jnp.pad(jnp.eye(M, dtype=bool), ((0, 0), (0, X.shape[1] - M)))[None]
+    valid = ov[:, :, None] & Xv[:, None, :] & ~self_
+    sig = 0.5 * (own[:, :, None, d] + X[:, None, :, d])
     r = jnp.sqrt(jnp.where(valid, r2, 1.0))
     h = jnp.where(valid, r - sig, jnp.inf)
+    if not full:  # gaps only (growth)
+        return jnp.min(h, axis=-1), jnp.zeros(nbins), jnp.zeros(())
     idx = jnp.floor((r / jnp.where(valid, sig, 1.0) - 1.0) / hist_dx)
     inb = valid & (idx >= 0) & (idx < nbins)
     hist = (
         jnp.zeros(nbins, jnp.float64)
-        .at[jnp.where(inb, idx, 0).astype(jnp.int32)]
-        .add(jnp.where(inb, 0.5, 0.0))
+        .at[jnp.where(inb, idx, 0).astype(jnp.int32).reshape(-1)]
+        .add(jnp.where(inb, 0.5, 0.0).reshape(-1))
     )
     n_ov = jnp.sum(jnp.where(valid & (r2 < sig * sig), 0.5, 0.0))
     return jnp.min(h, axis=-1), hist, n_ov
 
 
-def _round(carry, rnd, *, nb, w):
+_GOLDEN = 0x9E3779B97F4A7C15
+#: smallest surface gap the growth stage leaves (units of <D>)
+GAP_FLOOR = 1e-9
+
+
+def splitmix64(x):
+    """SplitMix64 finaliser (Steele, Lea, Flood, OOPSLA 2014), uint64 -> uint64.
+
+    Applied to the Weyl sequence ``seed + golden * (counter + i)`` this is the
+    SplittableRandom / splitmix64 generator (passes BigCrush). Used here because XLA's
+    CPU PRNGs cost ~10-30 ns per word while this fuses into the consumers.
+    """
+    x = (x ^ (x >> 30)) * jnp.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> 27)) * jnp.uint64(0x94D049BB133111EB)
+    return x ^ (x >> 31)
+
+
+def random_words(rng, shape):
+    """(shape) uint64 words of the stream ``rng = [seed, counter]``; returns (words, rng')."""
+    size = int(np.prod(shape))
+    i = lax.iota(jnp.uint64, size).reshape(shape)
+    w = splitmix64(rng[0] + (rng[1] + i) * jnp.uint64(_GOLDEN))
+    return w, rng.at[1].add(jnp.uint64(size))
+
+
+def _unit(w, shift):
+    """24 bits of uint64 words -> floats on the symmetric grid (k + 1/2) 2^-24."""
+    k = (w >> shift) & jnp.uint64(0xFFFFFF)
+    return (k.astype(jnp.float64) + 0.5) * (1.0 / 16777216.0)
+
+
+def _round(carry, rnd, *, nb, dim, w):
     """One simultaneous trial in every active cell of a colour (cell-local coordinates).
 
-    carry: T (A, M, d) positions relative to each cell's lower corner (real units),
-    OD (A, M) diameters, Ol (A, M) labels, Ov (A, M) valid slots, nacc (2, A) counters.
-    rnd: oh (A, M) picked slot, partner (A,), flag (A,) swap pair, disp (A, d), lead (A,).
+    carry: own (A, M, d+2) rows [t (position relative to the cell corner, real units), D,
+    label] of each active cell; ov (A, M) valid slots; nacc (2, A) accepted
+    [displacements, swaps]. nb: (rows (A, (3^d - 1) M, d+2), valid) of the neighbour
+    cells (fixed during a colour).
+    rnd: oh (A, M) picked slot, partner (A,), flag (A,) swap pair, disp (A, d),
+    occ (A,) occupied, cmask (2, A) where an accepted trial is counted.
     """
-    T, OD, Ol, Ov, nacc = carry
-    oh, partner, flag, disp, lead = rnd
-    NT, ND, Nv = nb
-    t_i = jnp.sum(jnp.where(oh[..., None], T, 0.0), axis=1)
-    D_i = jnp.sum(jnp.where(oh, OD, 0.0), axis=1)
-    l_i = jnp.sum(jnp.where(oh, Ol, 0), axis=1).astype(Ol.dtype)
-    occ = jnp.any(oh & Ov, axis=1)
-    D_new = jnp.where(flag, D_i[partner], D_i)
-    l_new = jnp.where(flag, l_i[partner], l_i)
-    t_new = t_i + disp
-    ok = occ & jnp.all((t_new >= 0.0) & (t_new < w), axis=-1)
+    own, ov, nacc = carry
+    oh, partner, flag, disp, occ, cmask = rnd
+    nbx, nbv = nb
+    P_i = jnp.sum(jnp.where(oh[..., None], own, 0.0), axis=1)  # (A, d+2)
+    P_p = P_i[partner]
+    t_new = P_i[:, :dim] + disp
+    tail = jnp.where(flag[:, None], P_p[:, dim:], P_i[:, dim:])  # [D, label] after the trial
+    ok = occ
+    for k in range(dim):
+        ok = ok & (t_new[:, k] >= 0.0) & (t_new[:, k] < w)
 
-    def free(X, XD, Xv):
-        dx = t_new[:, None, :] - X
-        sig = 0.5 * (D_new[:, None] + XD)
-        return ~jnp.any((jnp.sum(dx * dx, axis=-1) < sig * sig) & Xv, axis=1)
+    def hits(X, V):
+        dx = t_new[:, None, :] - X[..., :dim]
+        sig = 0.5 * (tail[:, None, 0] + X[..., dim])
+        return jnp.any((jnp.sum(dx * dx, axis=-1) < sig * sig) & V, axis=1)
 
-    ok = ok & free(T, OD, Ov & ~oh) & free(NT, ND, Nv)
+    ok = ok & ~hits(own, ov & ~oh) & ~hits(nbx, nbv)
     acc = jnp.where(flag, ok & ok[partner], ok)
-    upd = oh & acc[:, None]
-    T = jnp.where(upd[..., None], t_new[:, None, :], T)
-    OD = jnp.where(upd, D_new[:, None], OD)
-    Ol = jnp.where(upd, l_new[:, None], Ol)
-    nacc = nacc + jnp.stack([acc & ~flag, acc & lead]).astype(nacc.dtype)
-    return (T, OD, Ol, Ov, nacc), None
+    row = jnp.concatenate([t_new, tail], axis=1)
+    own = jnp.where((oh & acc[:, None])[..., None], row[:, None, :], own)
+    nacc = nacc + (cmask & acc[None, :]).astype(nacc.dtype)
+    return (own, ov, nacc), None
 
 
-def _u24(bits):
-    """uint32 words -> uniform floats on the symmetric grid (k + 1/2) 2^-24, k < 2^24."""
-    return ((bits >> 8).astype(jnp.float64) + 0.5) * (1.0 / 16777216.0)
-
-
-def mc_pass(st: MCState, p_swap, do_scan, hist_dx, *, geo: Geometry, M: int, R: int, nbins: int):
+def mc_pass(st: MCState, p_swap, do_scan, hist_dx, *, geo: Geometry, M: int, R: int, nbins: int,
+            full: bool = True):
     """One pass: new random grid offset, then for each colour R rounds of trials.
 
     If ``do_scan`` the final configuration is pair-scanned (:func:`pair_scan`).
     Returns (state, h (N,) per-particle min gap, hist (nbins,), n_overlaps ()).
 
-    Randomness per trial: d + 1 uint32 words (displacement on a symmetric 2^-24 grid,
-    slot pick and swap flag). The pick and flag probabilities depend only on the slot
-    index and the occupation, both invariant during the pass, so their (tiny) bias
-    cancels between a move and its reverse. Cell matching per round: the reflection
-    ``c <-> (m - c) mod A`` with m uniform (state independent; fixed points do not swap).
+    Randomness per trial: one 64-bit word (d x 24-bit displacement components on a
+    symmetric grid, a 16-bit slot pick and a 16-bit swap flag; 3D uses two words). The pick
+    and flag probabilities depend only on the slot index and the occupation, invariant
+    during the pass, so their tiny discretisation bias cancels between a move and its
+    reverse. Cell matching per round: the reflection ``c <-> (m - c) mod A`` with m
+    uniform (state independent; its fixed points do not swap).
     """
     n, dim = geo.n, geo.dim
     N = st.s.shape[0]
     C, nc, A = n**dim, 2**dim, geo.act.shape[1]
     L = st.L
-    key, k_off, k_u = jax.random.split(st.key, 3)
-    off = jax.random.uniform(k_off, (dim,), jnp.float64) / n
+    nw = 1 if dim == 2 else 2
+    words, rng = random_words(st.rng, (nc * R * A * nw + nc * R + dim,))
+    wt = words[: nc * R * A * nw].reshape(nc, R, A, nw)
+    mref = (words[nc * R * A * nw : nc * R * A * nw + nc * R] % jnp.uint64(A)).astype(jnp.int32)
+    off = _unit(words[-dim:], 0) / n
     c = _bin(st.s, off, n, dim)
     kdt = jnp.int64 if C * N >= 2**31 else jnp.int32
     srt = lax.sort(c.astype(kdt) * N + jnp.arange(N, dtype=kdt))
     cs, order = (srt // N).astype(jnp.int32), (srt % N).astype(jnp.int32)
     ii = jnp.arange(N, dtype=jnp.int32)
-    first = lax.cummax(jnp.where(jnp.concatenate([jnp.ones(1, bool), cs[1:] != cs[:-1]]), ii, 0))
+    first = jnp.full(C, N, jnp.int32).at[cs].min(ii)[cs]  # first sorted index of each cell
     cnt = jnp.zeros(C, jnp.int32).at[cs].add(1)
     overflow = jnp.max(cnt) > M
     gid = jnp.zeros(N, jnp.int32).at[order].set(cs * M + jnp.minimum(ii - first, M - 1))
-
-    def grid(x):
-        z = jnp.zeros((C * M,) + x.shape[1:], x.dtype).at[gid].set(x)
-        return z.reshape((C, M) + x.shape[1:])
-
+    # packed per-slot rows [s (fractional), D, label]
+    rows = jnp.concatenate([st.s, st.D[:, None], st.lab.astype(jnp.float64)[:, None]], axis=1)
+    G = jnp.zeros((C * M, dim + 2), jnp.float64).at[gid].set(rows).reshape(C, M, dim + 2)
     Gv = jnp.arange(M, dtype=jnp.int32)[None, :] < cnt[:, None]
-    act, nbr = jnp.asarray(geo.act), jnp.asarray(geo.nbr)
-    lo_all = off[None, None, :] + jnp.asarray(geo.act_coords, jnp.float64) / n  # (nc, A, d) cell corners
-    # all randomness of the pass at once
-    bits = jax.random.bits(k_u, (nc, R, A, dim + 1), jnp.uint32)
-    mref = jax.random.randint(jax.random.fold_in(k_u, 1), (nc, R, 1), 0, A, dtype=jnp.int32)
+    act = jnp.asarray(geo.act)
+    lo_all = off[None, None, :] + jnp.asarray(geo.act_coords, jnp.float64) / n  # (nc, A, d)
     ar = jnp.arange(A, dtype=jnp.int32)[None, None, :]
-    partner = jnp.mod(mref - ar, A)
+    partner = jnp.mod(mref.reshape(nc, R, 1) - ar, A)
     leader = jnp.minimum(ar, partner)
     cnt_a = jnp.broadcast_to(cnt[act][:, None, :], (nc, R, A))
     occ = cnt_a > 0
-    wflag = jnp.take_along_axis(bits[..., dim], leader, -1) & jnp.uint32(0xFFFF)
+    w0 = wt[..., 0]
+    wflag = jnp.take_along_axis(w0, leader, -1) & jnp.uint64(0xFFFF)
     flag = (wflag.astype(jnp.float64) < p_swap * 65536.0) & (partner != ar)
     flag = flag & occ & jnp.take_along_axis(occ, partner, -1)
     lead = flag & (leader == ar)
-    uslot = ((bits[..., dim] >> 16).astype(jnp.float64) + 0.5) * (1.0 / 65536.0)
-    slot = jnp.minimum(jnp.floor(uslot * cnt_a.astype(jnp.float64)).astype(jnp.int32), jnp.maximum(cnt_a - 1, 0))
+    uslot = (((w0 >> 16) & jnp.uint64(0xFFFF)).astype(jnp.float64) + 0.5) * (1.0 / 65536.0)
+    slot = jnp.minimum(jnp.floor(uslot * cnt_a.astype(jnp.float64)).astype(jnp.int32),
+                       jnp.maximum(cnt_a - 1, 0))
     oh = jnp.arange(M, dtype=jnp.int32)[None, None, None, :] == slot[..., None]
-    disp = jnp.where(flag[..., None], 0.0, (2.0 * _u24(bits[..., :dim]) - 1.0) * st.delta)
+    if dim == 2:
+        u = jnp.stack([_unit(w0, 32), _unit(w0, 40)], axis=-1)
+    else:
+        w1 = wt[..., 1]
+        u = jnp.stack([_unit(w1, 0), _unit(w1, 24), _unit(w0, 32)], axis=-1)
+    disp = jnp.where(flag[..., None], 0.0, (2.0 * u - 1.0) * st.delta)
+    cmask = jnp.stack([occ & ~flag, lead], axis=2)  # (nc, R, 2, A)
     n_dtry = jnp.sum(occ & ~flag)
     n_stry = jnp.sum(lead)
+    scale = jnp.concatenate([jnp.full(dim, L), jnp.ones(2)])
 
-    def colour(k, carry):
-        Gs, GD, Gl, nacc = carry
-        a, nb_ids, lo = act[k], nbr[k], lo_all[k]
-        T = _wrap(Gs[a] - lo[:, None, :]) * L
-        nb = (
-            _wrap(Gs[nb_ids].reshape(A, -1, dim) - lo[:, None, :]) * L,
-            GD[nb_ids].reshape(A, -1),
-            Gv[nb_ids].reshape(A, -1),
+    # colour blocks: cells (2 i + p) along each axis, p the parity (static slicing, no gathers)
+    h2 = n // 2
+    pars = list(itertools.product((0, 1), repeat=dim))
+    offs = [o for o in itertools.product((-1, 0, 1), repeat=dim) if any(o)]
+
+    def to_blocks(Z):  # (C, ...) -> {parity: (h2,)*d + ...}
+        tail = Z.shape[1:]
+        Z = Z.reshape(sum(((h2, 2) for _ in range(dim)), ()) + tail)
+        return {p: Z[tuple(x for q in p for x in (slice(None), q))] for p in pars}
+
+    def from_blocks(Bk):  # inverse of to_blocks
+        Z = jnp.stack([Bk[p] for p in pars]).reshape((2,) * dim + Bk[pars[0]].shape)
+        perm = [ax for k in range(dim) for ax in (dim + k, k)] + list(range(2 * dim, Z.ndim))
+        return Z.transpose(perm).reshape((C,) + Z.shape[2 * dim :])
+
+    def neighbours(Bk, p):  # (A, (3^d - 1) M, ...) rows of the neighbours of colour p
+        out = []
+        for o in offs:
+            q = tuple((pi + oi) % 2 for pi, oi in zip(p, o))
+            sh = tuple(-((pi + oi) // 2) for pi, oi in zip(p, o))
+            out.append(jnp.roll(Bk[q], sh, axis=tuple(range(dim))))
+        X = jnp.stack(out, axis=dim)
+        return X.reshape((A, -1) + X.shape[dim + 2 :])
+
+    B, Bv = to_blocks(G), to_blocks(Gv)
+    nacc = jnp.zeros(2, jnp.int32)
+    for k, p in enumerate(pars):
+        lo = lo_all[k]
+        lo_pad = jnp.concatenate([lo, jnp.zeros((A, 2))], axis=1)[:, None, :]
+
+        def local(X):
+            X = X - lo_pad
+            return jnp.concatenate([_wrap(X[..., :dim]), X[..., dim:]], axis=-1) * scale[None, None, :]
+
+        nb = (local(neighbours(B, p)), neighbours(Bv, p))
+        body = partial(_round, nb=nb, dim=dim, w=L / n)
+        own0 = local(B[p].reshape(A, M, dim + 2))
+        (own, _, na), _ = lax.scan(
+            body, (own0, Bv[p].reshape(A, M), jnp.zeros((2, A), jnp.int32)),
+            (oh[k], partner[k], flag[k], disp[k], occ[k], cmask[k]),
         )
-        body = partial(_round, nb=nb, w=L / n)
-        init = (T, GD[a], Gl[a], Gv[a], jnp.zeros((2, A), jnp.int32))
-        (T, OD, Ol, _, na), _ = lax.scan(body, init, (oh[k], partner[k], flag[k], disp[k], lead[k]))
-        Gs = Gs.at[a].set(jnp.mod(lo[:, None, :] + T / L, 1.0))
-        return Gs, GD.at[a].set(OD), Gl.at[a].set(Ol), nacc + jnp.sum(na, axis=1, dtype=nacc.dtype)
+        own = own / scale[None, None, :]
+        own = jnp.concatenate([jnp.mod(own[..., :dim] + lo[:, None, :], 1.0), own[..., dim:]], -1)
+        B = {**B, p: own.reshape(B[p].shape)}
+        nacc = nacc + jnp.sum(na, axis=1, dtype=nacc.dtype)
+    G = from_blocks(B)
 
-    Gs, GD, Gl = grid(st.s), grid(st.D), grid(st.lab)
-    Gs, GD, Gl, nacc = lax.fori_loop(0, nc, colour, (Gs, GD, Gl, jnp.zeros(2, jnp.int32)))
+    def scan_fn(_):  # pair scan colour by colour, in cell-local coordinates
+        hs, hist, n_ov = {}, jnp.zeros(nbins), jnp.zeros(())
+        for k, p in enumerate(pars):
+            lo_pad = jnp.concatenate([lo_all[k], jnp.zeros((A, 2))], axis=1)[:, None, :]
 
-    def scan_fn(_):
-        h, hist, n_ov = pair_scan(Gs, GD, Gv, L, jnp.asarray(geo.stencil), hist_dx, nbins)
-        return h.reshape(-1)[gid], hist, n_ov
+            def local(X):
+                X = X - lo_pad
+                return jnp.concatenate([_wrap(X[..., :dim]), X[..., dim:]], axis=-1) * scale[None, None, :]
+
+            own = local(B[p].reshape(A, M, dim + 2))
+            ov = Bv[p].reshape(A, M)
+            X = jnp.concatenate([own, local(neighbours(B, p))], axis=1)
+            Xv = jnp.concatenate([ov, neighbours(Bv, p)], axis=1)
+            h, hh, no = pair_scan_local(own, ov, X, Xv, hist_dx, nbins, full)
+            hs[p] = h.reshape(Bv[p].shape)
+            hist, n_ov = hist + hh, n_ov + no
+        return from_blocks(hs).reshape(-1)[gid], hist, n_ov
 
     def no_scan(_):
         return jnp.zeros(N), jnp.zeros(nbins), jnp.zeros(())
@@ -267,12 +336,11 @@ def mc_pass(st: MCState, p_swap, do_scan, hist_dx, *, geo: Geometry, M: int, R: 
     h, hist, n_ov = lax.cond(do_scan & ~overflow, scan_fn, no_scan, None)
     dc = jnp.stack([x.astype(jnp.int64) for x in (n_dtry, nacc[0], n_stry, nacc[1], jnp.zeros((), jnp.int32))])
     dc = jnp.where(overflow, jnp.array([0, 0, 0, 0, 1], jnp.int64), dc)
-
-    def back(G, x):  # an overflowing pass is discarded (identity move)
-        return jnp.where(overflow, x, G.reshape((C * M,) + G.shape[2:])[gid])
-
-    st = st._replace(s=back(Gs, st.s), D=back(GD, st.D), lab=back(Gl, st.lab), key=key,
-                     counts=st.counts + dc)
+    back = G.reshape(C * M, dim + 2)[gid]  # an overflowing pass is discarded (identity)
+    s = jnp.where(overflow, st.s, back[:, :dim])
+    D = jnp.where(overflow, st.D, back[:, dim])
+    lab = jnp.where(overflow, st.lab, back[:, dim + 1].astype(jnp.int32))
+    st = st._replace(s=s, D=D, lab=lab, rng=rng, counts=st.counts + dc)
     return st, h, hist, n_ov
 
 
@@ -285,12 +353,15 @@ class BlockOut(NamedTuple):
 
 @partial(jax.jit, static_argnames=("n", "dim", "M", "R", "nbins"))
 def run_block(st, n_pass, p_swap, grow, adapt, lam_rate, target_acc, alpha, hist_dx, Dtab,
-              *, n, dim, M, R, nbins):
-    """``n_pass`` passes in a ``lax.fori_loop`` plus one measuring pass.
+              measure, *, n, dim, M, R, nbins):
+    """``n_pass`` passes in a ``lax.fori_loop`` plus one more pass that, if ``measure``,
+    pair-scans its final configuration (``BlockOut``; zeros otherwise).
 
-    grow: after every pass each diameter grows to ``min(D_i + alpha h_i, lam D_t, D_t)``
-        (``D_t = Dtab[lab]``, h_i the particle's smallest surface gap), which cannot create
-        an overlap since sigma_ij grows by at most (h_i + h_j)/2 <= h_ij; ``lam += lam_rate``.
+    grow: after every pass each diameter grows to
+        ``min(D_i + alpha max(h_i - GAP_FLOOR, 0), lam D_t, D_t)`` (``D_t = Dtab[lab]``, h_i
+        the particle's smallest surface gap), which cannot create an overlap and keeps every
+        gap >= GAP_FLOOR (far above rounding): sigma_ij grows by at most
+        alpha (h_ij - GAP_FLOOR); ``lam += lam_rate``.
         A preparation step, not a Monte Carlo move.
     adapt: ``delta *= exp(acc - target_acc)`` after every pass (equilibration only; with
         adapt=False delta is frozen and the chain satisfies detailed balance).
@@ -301,12 +372,12 @@ def run_block(st, n_pass, p_swap, grow, adapt, lam_rate, target_acc, alpha, hist
 
     def body(i, st):
         c0 = st.counts
-        st, h, _, _ = step(st, p_swap, grow, hist_dx)
+        st, h, _, _ = step(st, p_swap, grow, hist_dx, full=False)
         dc = st.counts - c0
         acc = dc[1] / jnp.maximum(dc[0], 1)
         new_delta = jnp.clip(st.delta * jnp.exp(acc - target_acc), 1e-6, dmax * st.L)
         target = Dtab[st.lab]
-        Dg = jnp.minimum(jnp.minimum(st.D + alpha * jnp.maximum(h, 0.0), st.lam * target), target)
+        Dg = jnp.minimum(jnp.minimum(st.D + alpha * jnp.maximum(h - GAP_FLOOR, 0.0), st.lam * target), target)
         return st._replace(
             delta=jnp.where(adapt & (dc[0] > 0), new_delta, st.delta),
             D=jnp.where(grow, Dg, st.D),
@@ -314,5 +385,5 @@ def run_block(st, n_pass, p_swap, grow, adapt, lam_rate, target_acc, alpha, hist
         )
 
     st = lax.fori_loop(0, n_pass, body, st)
-    st, h, hist, n_ov = step(st, p_swap, True, hist_dx)
+    st, h, hist, n_ov = step(st, p_swap, measure, hist_dx)
     return st, BlockOut(hist, n_ov, jnp.min(h), jnp.sum(st.D == Dtab[st.lab]))

@@ -338,15 +338,16 @@ def hard_sphere_liquid(
         s=jnp.asarray(s0), D=jnp.asarray(lam0 * D[perm]), lab=jnp.asarray(perm, jnp.int32),
         L=jnp.asarray(L, jnp.float64), delta=jnp.asarray(0.1 * L / n, jnp.float64),
         lam=jnp.asarray(lam0, jnp.float64),
-        key=jax.random.key(int(seed), impl="rbg"), counts=jnp.zeros(5, jnp.int64),
+        rng=jnp.asarray([_seed_word(int(seed)), 0], jnp.uint64), counts=jnp.zeros(5, jnp.int64),
     )
     st = jax.device_put(st)
     kw = dict(n=n, dim=d, M=M, R=R, nbins=nbins)
     f64 = np.float64
 
-    def block(st, n_pass, grow, adapt, p_swap, lam_rate=0.0):
+    def block(st, n_pass, grow, adapt, p_swap, lam_rate=0.0, measure=True):
         return run_block(st, np.int32(n_pass - 1), f64(p_swap), np.bool_(grow), np.bool_(adapt),
-                         f64(lam_rate), f64(target_accept), f64(growth_alpha), f64(dx), Dtab, **kw)
+                         f64(lam_rate), f64(target_accept), f64(growth_alpha), f64(dx), Dtab,
+                         np.bool_(measure), **kw)
 
     def moves(st):
         c = np.asarray(st.counts)
@@ -380,7 +381,7 @@ def hard_sphere_liquid(
         bar.set_description("hard spheres: equilibrate")
     m0 = moves(st)
     while moves(st) - m0 < n_equil * N:
-        st, out = block(st, blk, False, True, q)
+        st, out = block(st, blk, False, True, q, measure=False)
         if bar is not None:
             bar.n = min(n_equil, (moves(st) - m0) // N)
             bar.refresh()
@@ -404,16 +405,23 @@ def hard_sphere_liquid(
     target_moves = n_sweeps * N
     snap_at = set(np.linspace(0, target_moves, n_snapshots + 1)[1:].astype(np.int64)) if n_snapshots else set()
     snap_marks = sorted(snap_at)
+    z_every = max(1, math.ceil(20 / b))  # a pair scan costs ~2 passes: measure every >= 20
+    i_blk = 0
     while True:
-        st, out = block(st, b, False, False, q)
+        meas = i_blk % z_every == z_every - 1
+        i_blk += 1
+        st, out = block(st, b, False, False, q, measure=meas)
         s_now = np.asarray(st.s)
         ds = s_now - s_prev
         u += (ds - np.round(ds)) * L
         s_prev = s_now
-        hist = np.asarray(out.hist)
-        hist_tot += hist
-        z_hists.append(hist)
-        n_cfg += 1
+        if meas:
+            hist = np.asarray(out.hist)
+            if int(out.n_overlaps) != 0:
+                raise RuntimeError("hard_sphere_liquid: overlap detected (internal error)")
+            hist_tot += hist
+            z_hists.append(hist)
+            n_cfg += 1
         done = moves(st) - int(c0[0] + c0[2])
         du = u - u.mean(axis=0)
         rec_sweeps.append(done / N)
@@ -432,6 +440,9 @@ def hard_sphere_liquid(
     if bar is not None:
         bar.close()
     c = np.asarray(st.counts) - c0
+    if not z_hists:
+        z_hists = [np.asarray(block(st, 1, False, False, q)[1].hist)]
+        n_cfg = 1
     zh = np.array_split(np.array(z_hists), max(1, min(n_z_blocks, len(z_hists))))
     zs = np.array([compressibility_from_gaps(h.sum(0), dx, N, d, len(h)) for h in zh])
     pos = _ordered(st, L)
@@ -461,6 +472,15 @@ def hard_sphere_liquid(
         snapshots=np.array(snaps) if snaps else np.zeros((0, N, d)),
     )
     return pos, np.eye(d) * L, diag
+
+
+def _seed_word(seed: int) -> int:
+    """splitmix64 of the seed (host side) as the stream's seed word."""
+    m = (1 << 64) - 1
+    z = (seed * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) & m
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & m
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & m
+    return z ^ (z >> 31)
 
 
 def moves_per_pass_estimate(N: int, n: int, d: int, R: int) -> float:
