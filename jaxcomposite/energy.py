@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax_md import smap
+from ._jaxmd import smap
 
 from ._state import State
 from .cell import reduce_cell

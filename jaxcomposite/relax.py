@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax_md import minimize
+from ._jaxmd import minimize
 
 from . import hessian as hs
 from . import linsolve
