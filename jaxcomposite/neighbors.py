@@ -114,9 +114,13 @@ def allocate(positions, cell, diameters, skin: float = 0.3, slack: float = 1.5,
         raise ValueError(f"skin: must be > 0, got {skin}")
     if not slack >= 1:
         raise ValueError(f"slack: must be >= 1, got {slack}")
-    probe = rebuild(positions, cell, diameters, skin, 1)
+    # jitted (capacity static): eager rebuild dispatches lax.map op by op and took seconds
+    probe = _rebuild_jit(positions, cell, diameters, skin, 1)
     cap = max(min_capacity, int(np.ceil(int(probe.n_pairs) * slack)))
-    return rebuild(positions, cell, diameters, skin, cap)
+    return _rebuild_jit(positions, cell, diameters, skin, cap)
+
+
+_rebuild_jit = jax.jit(rebuild, static_argnames=("capacity", "block"))
 
 
 def grow(nl: NeighborList, positions, cell, diameters, slack: float = 1.5) -> NeighborList:
