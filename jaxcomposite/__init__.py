@@ -52,3 +52,4 @@ from .relax import RelaxParams as RelaxParams
 from .relax import relax as relax
 from .response import Response as Response
 from .response import response as response
+from .prepare.cure import cure as cure

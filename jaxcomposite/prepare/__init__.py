@@ -1,7 +1,6 @@
 """Sample preparation with structural memory (SPEC §4): sizes, hard-sphere swap Monte
 Carlo, compression, training deformations, Voronoi curing."""
 
-from .cure import cure as cure
 from .cure import voronoi_neighbors as voronoi_neighbors
 from .hardsphere import HSDiagnostics as HSDiagnostics
 from .hardsphere import count_overlaps as count_overlaps
