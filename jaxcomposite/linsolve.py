@@ -67,6 +67,10 @@ def solve_dense(b_: hs.Bonds, rhs: Array, active: Array, rtol=1e-10, refine: int
     for _ in range(refine):
         r = b - A @ u
         u = u + jax.scipy.linalg.lu_solve(lu, r)
+    # A floppy system (zero modes inside range(Q)) makes the LU pivots vanish and u inf/NaN.
+    # Keep the promise of the module docstring (residual, never a silent NaN): zero the
+    # non-finite entries, so the reported residual shows the failure (found by the tests).
+    u = jnp.where(jnp.isfinite(u), u, 0.0)
     u = Q(u.reshape(n, d))
     res = _residual(b_, Q, rhs, u)
     return u, SolveInfo(res, jnp.asarray(refine), res <= rtol)

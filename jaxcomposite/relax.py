@@ -144,7 +144,10 @@ def _relax_core(state: State, nl, p: RelaxParams):
             lambda: nb.rebuild(R, state.cell, state.diameters, nl_.skin, nl_.pairs.idx.shape[0]),
             lambda: nl_,
         )
-        return nl_, rebuilds + stale.astype(jnp.int32)
+        # keep the carry's dtype (int64 under x64): an int32 here made lax.cond/while_loop
+        # reject the carry, so relax with a neighbour list failed to trace (tests)
+        rebuilds = jnp.asarray(rebuilds)
+        return nl_, rebuilds + stale.astype(rebuilds.dtype)
 
     def pairs_(nl_):
         return nl_.pairs if use_nl else nb.all_pairs(n)

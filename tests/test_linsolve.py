@@ -1,0 +1,66 @@
+"""jaxcomposite.linsolve: projector, dense and CG minimum-norm solves against numpy pinv,
+residual reporting on a floppy system, method dispatch."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import rel
+
+from jaxcomposite import hessian as hs
+from jaxcomposite import linsolve as ls
+from jaxcomposite import neighbors as nb
+
+
+def test_projector_is_orthogonal_projector():
+    n, d = 6, 2
+    act = jnp.asarray([True, True, False, True, True, True])
+    Q = ls.projector(act)
+    M = np.stack([np.asarray(Q(e.reshape(n, d))).reshape(-1) for e in np.eye(n * d)], 1)
+    np.testing.assert_allclose(M @ M, M, atol=1e-15)
+    np.testing.assert_allclose(M, M.T, atol=1e-15)
+    assert round(np.trace(M)) == d * (act.sum() - 1)  # inactive rows and the active mean gone
+
+
+@jax.jit
+def _solve_both(s, rhs):
+    n, d = s.positions.shape
+    b = hs.bonds(s, nb.all_pairs(n))
+    act = jnp.ones((n,), bool)
+    ud, id_ = ls.solve(b, rhs, act, method="dense", rtol=1e-12)
+    uc, ic = ls.solve(b, rhs, act, method="cg", rtol=1e-12)
+    return hs.dense(b, n), ud, id_, uc, ic
+
+
+def test_dense_cg_match_pinv(pack3d):
+    s = pack3d
+    n, d = s.positions.shape
+    rhs = jnp.asarray(np.random.default_rng(0).normal(size=(n, d)))
+    H, ud, id_, uc, ic = _solve_both(s, rhs)
+    H = np.asarray(H)
+    u_ref = (np.linalg.pinv(H, rcond=1e-10, hermitian=True) @ np.asarray(rhs).reshape(-1))
+    assert bool(id_.converged) and bool(ic.converged)
+    assert float(id_.residual) < 1e-12 and float(ic.residual) < 1e-11
+    assert rel(np.asarray(ud).reshape(-1), u_ref) < 1e-9
+    assert rel(np.asarray(uc).reshape(-1), u_ref) < 1e-9
+    assert int(ic.iterations) > 0
+
+
+def test_floppy_system_reports_residual():
+    """A contacting pair plus two free particles: H has zero modes beyond the translations
+    (declared active here on purpose); a load on a free particle cannot be balanced: the
+    residual says so, no NaN."""
+    import jaxcomposite as jc
+
+    s = jc.make_state([[1, 1], [1.9, 1], [5, 5], [5, 8.0]], [1.0] * 4, 10 * np.eye(2))
+    rhs = jnp.asarray([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [-1.0, 0.0]])
+    _, ud, id_, uc, ic = _solve_both(s, rhs)
+    for u, info in ((ud, id_), (uc, ic)):
+        assert np.all(np.isfinite(np.asarray(u)))
+        assert not bool(info.converged) and float(info.residual) > 1e-3
+
+
+def test_bad_method(pack2d):
+    b = hs.bonds(pack2d, nb.all_pairs(pack2d.n))
+    with pytest.raises(ValueError, match="method"):
+        ls.solve(b, jnp.zeros_like(pack2d.positions), jnp.ones((pack2d.n,), bool), method="lu")

@@ -1,0 +1,97 @@
+"""jaxcomposite.relax: convergence contract, neighbour-list relax = all-pairs relax, vmap
+over samples and over kappa_m equals a Python loop, parameter validation."""
+
+import importlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import TIGHT, energy_j, forces_j, response
+
+from jaxcomposite import cell as cl
+from jaxcomposite import neighbors as nb
+
+rx = importlib.import_module("jaxcomposite.relax")  # the module (jc.relax is the function)
+P = rx.RelaxParams()
+
+
+def _noisy(s, seed, amp=0.02):
+    rng = np.random.default_rng(seed)
+    return s._replace(positions=s.positions + amp * jnp.asarray(rng.normal(size=s.positions.shape)))
+
+
+def test_convergence_contract(pack2d):
+    s, _, info = rx.relax(_noisy(pack2d, 0), params=P)
+    assert bool(info.converged)
+    F = np.linalg.norm(np.asarray(forces_j(s)), axis=-1)
+    assert F.mean() == pytest.approx(float(info.mean_force), rel=1e-6, abs=1e-17)
+    assert F.mean() <= float(info.tolerance) <= 5e-13
+    assert F.max() == pytest.approx(float(info.max_force), rel=1e-6, abs=1e-16)
+    assert int(info.iterations) >= 0 and int(info.newton_steps) >= 1
+    # relaxing a relaxed state is a no-op within tolerance
+    s2, _, info2 = rx.relax(s, params=P)
+    assert bool(info2.converged)
+    assert np.abs(np.asarray(s2.positions - s.positions)).max() < 1e-8
+
+
+def test_relax_with_neighbor_list_equals_all_pairs(pack2d):
+    s0 = _noisy(pack2d, 1)
+    a, _, ia = rx.relax(s0, params=TIGHT)
+    nl = nb.allocate(s0.positions, s0.cell, s0.diameters, skin=0.2)
+    b, nl2, ib = rx.relax(s0, nl, params=TIGHT)
+    assert bool(ia.converged) and bool(ib.converged) and not bool(ib.overflow)
+    np.testing.assert_allclose(np.asarray(b.positions), np.asarray(a.positions), atol=1e-9)
+    assert float(energy_j(b, nl2.pairs)) == pytest.approx(float(energy_j(a)), rel=1e-12)
+    # an undersized list overflows and is regrown by the host wrapper
+    small = nb.rebuild(s0.positions, s0.cell, s0.diameters, 0.2, 10)
+    assert bool(small.overflow)
+    c, nl3, ic = rx.relax(s0, small, params=TIGHT)
+    assert bool(ic.converged) and nl3.pairs.idx.shape[0] > 10
+    np.testing.assert_allclose(np.asarray(c.positions), np.asarray(a.positions), atol=1e-9)
+
+
+_relax_v = jax.jit(jax.vmap(lambda s: rx._relax_core(s, None, TIGHT)[0::2]))
+
+
+def _stack(states):
+    return jax.tree.map(lambda *x: jnp.stack(x), *states)
+
+
+def _check(out_s, out_i, singles):
+    for k, (s, info) in enumerate(singles):
+        assert bool(out_i.converged[k]) and bool(info.converged)
+        assert float(out_i.mean_force[k]) <= float(out_i.tolerance[k])
+        np.testing.assert_allclose(np.asarray(out_s.positions[k]), np.asarray(s.positions),
+                                   atol=1e-8)
+        u = float(energy_j(jax.tree.map(lambda x: x[k], out_s)))
+        assert u == pytest.approx(float(energy_j(s)), rel=1e-10)
+
+
+def test_vmap_relax_over_samples(pack2d):
+    starts = [_noisy(pack2d, k) for k in (2, 3, 4)]
+    out_s, out_i = _relax_v(_stack(starts))
+    _check(out_s, out_i, [(lambda r: (r[0], r[2]))(rx.relax(s, params=TIGHT)) for s in starts])
+
+
+def test_vmap_relax_over_kappa(cured2d):
+    base = cl.shear(cured2d, 0.01)  # affine step: springs and contacts out of balance
+    starts = [base._replace(kappa_m=jnp.asarray(k)) for k in (1e-3, 1e-5, 1e-7)]
+    out_s, out_i = _relax_v(_stack(starts))
+    singles = [(lambda r: (r[0], r[2]))(rx.relax(s, params=TIGHT)) for s in starts]
+    _check(out_s, out_i, singles)
+    # different kappa_m really gives different states
+    assert np.abs(np.asarray(singles[0][0].positions - singles[2][0].positions)).max() > 1e-6
+
+
+def test_relaxed_states_are_force_balanced_minima(pack2d):
+    r = response(pack2d)
+    assert float(r.mean_force) < 5e-13
+    assert float(r.G) > 0
+
+
+def test_bad_params(pack2d):
+    with pytest.raises(ValueError, match="atol"):
+        rx.relax(pack2d, atol=-1.0)
+    with pytest.raises(ValueError, match="max_iter"):
+        rx.relax(pack2d, max_iter=0)
