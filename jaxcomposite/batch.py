@@ -1,0 +1,162 @@
+"""Batches of states: stacking, spring padding, vmapped quasi-static shear, sharding.
+
+Every function of the package is written for one system; this module batches them with
+:func:`jax.vmap` over a leading axis of equal-shape states — many samples and many kappa_m
+values in one call. States with different spring counts are made equal-shape by padding
+with zero-weight springs (``spring_weights = 0``: exactly no energy, force or stiffness),
+so one general mechanism covers samples x kappa_m. The batch axis can be sharded across
+local devices (:func:`shard`); the vmapped, jitted step then runs data-parallel (GSPMD).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from . import neighbors as nb
+from ._state import State
+from .cell import deform, simple_shear
+from .protocols import CURVE_KEYS, EXTRA_KEYS, Context, _split, log_schedule
+from .relax import relax_core
+from .response import response
+
+Array = jnp.ndarray
+
+
+def pad_springs(state: State, m: int) -> State:
+    """Pad ``state`` to ``m`` springs with zero-weight springs (0, 1) of rest length 1."""
+    k = state.springs.shape[0]
+    if k > m:
+        raise ValueError(f"m: {m} is fewer than the state's {k} springs")
+    if k == m:
+        return state
+    extra = m - k
+    return state._replace(
+        springs=jnp.concatenate([state.springs, jnp.tile(jnp.array([[0, 1]]), (extra, 1))]),
+        rest_lengths=jnp.concatenate([state.rest_lengths, jnp.ones((extra,))]),
+        spring_weights=jnp.concatenate([state.spring_weights, jnp.zeros((extra,))]),
+    )
+
+
+def stack(states) -> State:
+    """Stack equal-N states into one batched State (springs padded to the largest M)."""
+    states = list(states)
+    n = {s.positions.shape for s in states}
+    if len(n) != 1:
+        raise ValueError(f"states: need equal (N, d) to batch, got {sorted(n)}")
+    m = max(s.springs.shape[0] for s in states)
+    states = [pad_springs(s, m) for s in states]
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *states)
+
+
+def unstack(batched: State) -> list[State]:
+    b = batched.positions.shape[0]
+    return [jax.tree_util.tree_map(lambda x, i=i: x[i], batched) for i in range(b)]
+
+
+def with_kappas(state: State, kappas) -> State:
+    """One cured state repeated over a vector of kappa_m values (same springs)."""
+    ks = jnp.asarray(kappas, jnp.float64)
+    return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, ks.shape + x.shape), state) \
+        ._replace(kappa_m=ks)
+
+
+def shard(batched, devices=None):
+    """Place a batched pytree with its leading axis split across ``devices`` (default all)."""
+    devices = jax.devices() if devices is None else devices
+    mesh = Mesh(np.asarray(devices), ("batch",))
+    b = jax.tree_util.tree_leaves(batched)[0].shape[0]
+    if b % len(devices):
+        raise ValueError(f"batch: size {b} is not divisible by {len(devices)} devices")
+    return jax.device_put(batched, NamedSharding(mesh, PartitionSpec("batch")))
+
+
+def _step(state, nl, F, p):
+    return relax_core(deform(state, F), nl, p)
+
+
+def _pairs(nl, n):
+    return nl.pairs if nl is not None else nb.all_pairs(n)
+
+
+_vstep_dense = jax.jit(jax.vmap(lambda s, F, p: _step(s, None, F, p), in_axes=(0, None, None)),
+                       static_argnames=("p",))
+_vstep_nl = jax.jit(jax.vmap(_step, in_axes=(0, 0, None, None)), static_argnames=("p",))
+
+
+def _vmeasure(states, nl, method):
+    n = states.positions.shape[1]
+    if nl is None:
+        pairs = nb.all_pairs(n)
+        return jax.vmap(lambda s: response(s, pairs, method=method))(states)
+    return jax.vmap(lambda s, q: response(s, q.pairs, method=method))(states, nl)
+
+
+_vmeasure = jax.jit(_vmeasure, static_argnames=("method",))
+
+
+def batch_neighbors(states: State, skin: float = 0.3, slack: float = 1.5):
+    """Equal-capacity neighbour lists for a batch (the largest need, times ``slack``)."""
+    ss = unstack(states)
+    caps = [int(nb.rebuild(s.positions, s.cell, s.diameters, skin, 1).n_pairs) for s in ss]
+    cap = max(64, int(np.ceil(max(caps) * slack)))
+    lists = [nb.rebuild(s.positions, s.cell, s.diameters, skin, cap) for s in ss]
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *lists)
+
+
+def shear_curves(states: State, strains=None, direction: int = 1, ctx: Context = Context(),
+                 dgamma_max: float = 2e-3, progress: bool = False):
+    """Vmapped quasi-static simple shear of a batch; returns dict of (B, L) curves.
+
+    Same schedule and semantics as :func:`jaxcomposite.protocols.shear_curve`; the batch
+    advances in lock-step (each while-loop runs until its slowest member is done).
+    """
+    if direction not in (1, -1):
+        raise ValueError(f"direction: must be +1 or -1, got {direction}")
+    strains = log_schedule() if strains is None else np.asarray(strains, np.float64)
+    B, n, d = states.positions.shape
+    use_nl = n > ctx.dense_max
+    nl = batch_neighbors(states, ctx.skin) if use_nl else None
+    rows, done = [], 0.0
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(strains), desc=f"shear x{B}", leave=False)
+
+    def advance(states, nl, F):
+        for _ in range(8):
+            if use_nl:
+                new, nl2, info = _vstep_nl(states, nl, F, ctx.params)
+            else:
+                new, nl2, info = _vstep_dense(states, F, ctx.params)
+            if not use_nl or not bool(jnp.any(info.overflow)):
+                return new, nl2, info
+            states, F = new, jnp.eye(d)
+            nl = batch_neighbors(states, ctx.skin, slack=2.0)
+        raise RuntimeError("neighbour lists kept overflowing")
+
+    for g in strains:
+        ok = np.ones(B, bool)
+        iters = np.zeros(B, np.int64)
+        incs = _split(g - done, dgamma_max) if g > done else [0.0]
+        for inc in incs:
+            states, nl, info = advance(states, nl, simple_shear(direction * inc, d))
+            ok &= np.asarray(info.converged)
+            iters += np.asarray(info.iterations)
+        done = max(done, g)
+        r = _vmeasure(states, nl, ctx.method)
+        rows.append(dict(
+            strain=np.full(B, direction * g), tau=r.tau, pressure=r.pressure, G=r.G,
+            z_nr=r.z_nr, n_rattlers=r.n_rattlers, energy=r.energy, U_na2=r.U_na2,
+            mean_force=r.mean_force, max_force=r.max_force, solve_residual=r.solve.residual,
+            converged=ok, iterations=iters, newton_steps=np.zeros(B, np.int64),
+            n_contacts=r.n_contacts, born=r.born))
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return {k: np.stack([np.asarray(row[k]) for row in rows], axis=1)
+            for k in CURVE_KEYS + EXTRA_KEYS}, states

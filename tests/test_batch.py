@@ -1,0 +1,109 @@
+"""Batching: vmapped shear curves equal per-sample loops; spring padding is exact;
+sharding over 2 virtual CPU devices equals the unsharded batch."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxcomposite as jc
+from jaxcomposite import batch as bt
+from jaxcomposite import protocols as pr
+
+
+def _packing(seed, n=40, phi=0.88):
+    rng = np.random.default_rng(seed)
+    D = rng.uniform(0.7, 1.3, n)
+    D /= D.mean()
+    L = np.sqrt(np.sum(np.pi * D**2 / 4) / phi)
+    s = jc.make_state(rng.uniform(0, L, (n, 2)), D, L * np.eye(2))
+    s, _, info = jc.relax(s)
+    assert bool(info.converged)
+    return s
+
+
+@pytest.fixture(scope="module")
+def cured():
+    return jc.cure(_packing(3), 1.0)
+
+
+def test_vmap_over_kappa_equals_loop(cured):
+    kappas = [1e-5, 1e-3]
+    strains = pr.log_schedule(1e-4, 1e-2, 3)
+    cb, _ = bt.shear_curves(bt.with_kappas(cured, kappas), strains)
+    assert cb["G"].shape == (2, len(strains))
+    for i, k in enumerate(kappas):
+        cl, _, _ = pr.shear_curve(cured._replace(kappa_m=jnp.asarray(k)), strains)
+        for key in ("tau", "G", "U_na2", "energy", "pressure"):
+            np.testing.assert_allclose(cb[key][i], cl[key], rtol=1e-9, atol=1e-18)
+        np.testing.assert_array_equal(cb["z_nr"][i], cl["z_nr"])
+    assert cb["converged"].all()
+
+
+def test_vmap_over_samples_with_padding_equals_loop():
+    # Two samples with different spring counts (3D-like situation forced by dropping springs).
+    a = jc.cure(_packing(5), 1e-3)
+    b = jc.cure(_packing(6), 1e-3)
+    b = b._replace(springs=b.springs[:-7], rest_lengths=b.rest_lengths[:-7],
+                   spring_weights=b.spring_weights[:-7])
+    batched = bt.stack([a, b])
+    assert batched.springs.shape[1] == a.springs.shape[0]
+    strains = pr.log_schedule(1e-4, 1e-3, 2)
+    cb, _ = bt.shear_curves(batched, strains)
+    for i, s in enumerate([a, b]):
+        cl, _, _ = pr.shear_curve(s, strains)
+        np.testing.assert_allclose(cb["G"][i], cl["G"], rtol=1e-9)
+        np.testing.assert_allclose(cb["tau"][i], cl["tau"], rtol=1e-9, atol=1e-18)
+
+
+def test_padded_springs_are_exactly_inert(cured):
+    s = cured._replace(kappa_m=jnp.asarray(1e-4))
+    p = bt.pad_springs(s, s.springs.shape[0] + 5)
+    pairs = jc.all_pairs(s.positions.shape[0])
+    r1 = jc.response(s, pairs)
+    r2 = jc.response(p, pairs)
+    assert float(jc.total_energy(s, pairs)) == float(jc.total_energy(p, pairs))
+    np.testing.assert_allclose(r2.G, r1.G, rtol=1e-12)
+    with pytest.raises(ValueError, match="m:"):
+        bt.pad_springs(s, 3)
+
+
+def test_stack_rejects_unequal_n():
+    with pytest.raises(ValueError, match="states"):
+        bt.stack([_packing(1, n=40), _packing(2, n=44)])
+
+
+def test_sharded_batch_equals_unsharded(tmp_path):
+    code = textwrap.dedent("""
+        import os
+        os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+        import jax, jax.numpy as jnp, numpy as np, json
+        import jaxcomposite as jc
+        from jaxcomposite import batch as bt, protocols as pr
+        assert len(jax.devices()) == 2
+        rng = np.random.default_rng(3); n = 40
+        D = rng.uniform(0.7, 1.3, n); D /= D.mean()
+        L = np.sqrt(np.sum(np.pi * D**2 / 4) / 0.88)
+        s = jc.make_state(rng.uniform(0, L, (n, 2)), D, L * np.eye(2))
+        s, _, _ = jc.relax(s)
+        B = bt.with_kappas(jc.cure(s, 1.0), [1e-5, 1e-4])
+        strains = pr.log_schedule(1e-4, 1e-3, 2)
+        c1, _ = bt.shear_curves(B, strains)
+        c2, out = bt.shear_curves(bt.shard(B), strains)
+        print(json.dumps({"g1": c1["G"].tolist(), "g2": c2["G"].tolist(),
+                          "ndev": len(out.positions.sharding.device_set)}))
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env=env, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    import json
+
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    np.testing.assert_allclose(out["g2"], out["g1"], rtol=1e-10)
+    assert out["ndev"] == 2
