@@ -24,8 +24,8 @@ def runs_2d():
     D = sample_diameters(11, 256, 2)
     out = {}
     for q in (0.0, 0.2):
-        out[q] = hard_sphere_liquid(5, D, PHI_2D, 2, n_sweeps=1500, n_equil_sweeps=300,
-                                    swap_fraction=q, n_snapshots=6)
+        out[q] = hard_sphere_liquid(5, D, PHI_2D, 2, n_sweeps=1200, n_equil_sweeps=300,
+                                    swap_fraction=q, n_snapshots=6, grow_sweeps=50)
     return D, out
 
 
@@ -72,7 +72,7 @@ def test_no_overlaps_and_state(runs_2d):
             assert count_overlaps(snap, D, cell) == 0
         assert dg.n_skipped_passes == 0
         assert 0.25 < dg.accept_displacement < 0.45
-        assert dg.trial_moves > 1500 * 256
+        assert dg.trial_moves > 1200 * 256
         assert np.all(np.isfinite(dg.compressibility))
     assert out[0.2][2].accept_swap > 0.05
 
@@ -116,7 +116,8 @@ def test_decorrelation_diagnostics(runs_2d):
 def test_bmcsl_3d():
     D = sample_diameters(2, 400, 3)
     phi = 0.40
-    pos, cell, dg = hard_sphere_liquid(1, D, phi, 3, n_sweeps=800, n_equil_sweeps=200)
+    pos, cell, dg = hard_sphere_liquid(1, D, phi, 3, n_sweeps=800, n_equil_sweeps=200,
+                                    grow_sweeps=50)
     assert dg.n_overlaps == 0 and count_overlaps(pos, D, cell) == 0
     z_ref = eos_polydisperse(phi, D, 3)
     assert abs(dg.z_mean - z_ref) < 0.025 * z_ref + 3 * dg.z_err

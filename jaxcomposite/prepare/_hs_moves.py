@@ -357,12 +357,13 @@ def run_block(st, n_pass, p_swap, grow, adapt, lam_rate, target_acc, alpha, hist
     """``n_pass`` passes in a ``lax.fori_loop`` plus one more pass that, if ``measure``,
     pair-scans its final configuration (``BlockOut``; zeros otherwise).
 
-    grow: after every pass each diameter grows to
-        ``min(D_i + alpha max(h_i - GAP_FLOOR, 0), lam D_t, D_t)`` (``D_t = Dtab[lab]``, h_i
-        the particle's smallest surface gap), which cannot create an overlap and keeps every
-        gap >= GAP_FLOOR (far above rounding): sigma_ij grows by at most
-        alpha (h_ij - GAP_FLOOR); ``lam += lam_rate``.
-        A preparation step, not a Monte Carlo move.
+    grow: after every pass all diameters are rescaled together, D_i = lam D_t,i
+        (``D_t = Dtab[lab]``), lam <- min(lam f, 1) with
+        ``f = min(1 + alpha max(h_min - GAP_FLOOR, 0) / D_max, 1 + lam_rate)``, h_min the
+        smallest surface gap: since sigma_ij <= D_max, no pair can overlap and every gap
+        stays >= GAP_FLOOR (far above rounding). Uniform growth keeps the size
+        distribution; its rate is limited by the closest pair (Lubachevsky-Stillinger-like
+        compression interleaved with swap MC). A preparation step, not a Monte Carlo move.
     adapt: ``delta *= exp(acc - target_acc)`` after every pass (equilibration only; with
         adapt=False delta is frozen and the chain satisfies detailed balance).
     """
@@ -376,12 +377,15 @@ def run_block(st, n_pass, p_swap, grow, adapt, lam_rate, target_acc, alpha, hist
         dc = st.counts - c0
         acc = dc[1] / jnp.maximum(dc[0], 1)
         new_delta = jnp.clip(st.delta * jnp.exp(acc - target_acc), 1e-6, dmax * st.L)
+        hmin = jnp.maximum(jnp.min(h) - GAP_FLOOR, 0.0)
+        f = jnp.minimum(1.0 + alpha * hmin / jnp.max(st.D), 1.0 + lam_rate)
+        lam = jnp.minimum(st.lam * f, 1.0)
         target = Dtab[st.lab]
-        Dg = jnp.minimum(jnp.minimum(st.D + alpha * jnp.maximum(h - GAP_FLOOR, 0.0), st.lam * target), target)
+        Dg = jnp.where(lam >= 1.0, target, lam * target)
         return st._replace(
             delta=jnp.where(adapt & (dc[0] > 0), new_delta, st.delta),
             D=jnp.where(grow, Dg, st.D),
-            lam=jnp.where(grow, jnp.minimum(st.lam + lam_rate, 1.0), st.lam),
+            lam=jnp.where(grow, lam, st.lam),
         )
 
     st = lax.fori_loop(0, n_pass, body, st)

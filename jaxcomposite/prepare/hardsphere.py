@@ -11,11 +11,11 @@ Algorithm (kernel in :mod:`jaxcomposite.prepare._hs_moves`, all JAX):
   rejected, swap partners in two active cells of the same colour, random grid offset each
   pass. See the kernel docstring for the detailed-balance argument.
 * Reaching phi_eq: the box is fixed at its final size (:func:`cell_for_phi`); particles
-  start on a lattice with all diameters scaled by lam0 < 1 and grow, interleaved with MC
-  passes, each to ``min(D_i + alpha h_i, lam(t) D_i^target, D_i^target)`` with h_i its
-  smallest surface gap (cannot create overlaps), ``lam(t)`` a linear ramp. This is a
-  preparation step (Lubachevsky-Stillinger-like growth without dynamics) and not part of
-  the equilibrium chain. Then ``n_equil_sweeps`` of MC with the step size tuned to the
+  start on a lattice with all diameters scaled by lam0 < 1 and, interleaved with swap-MC
+  passes, all grow together, D_i = lam D_i^target, lam <- lam (1 + alpha h_min / D_max)
+  after each pass (h_min the smallest surface gap, so no overlap can appear; at most a
+  factor 1 + ln(1/lam0)/grow_passes per pass). This is a preparation step
+  (Lubachevsky-Stillinger-like compression without dynamics, not part of the chain). Then ``n_equil_sweeps`` of MC with the step size tuned to the
   target acceptance, then ``n_sweeps`` of production with the step frozen.
 
 Pressure (compressibility factor) by virtual compression (Eppenga & Frenkel, Mol. Phys.
@@ -45,7 +45,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._hs_moves import MCState, run_block
-from .sizes import _check_diameters, _check_dim, cell_for_phi, particle_volumes
+from ._hs_analysis import (
+    compressibility_from_gaps,
+    count_overlaps,
+    eos_polydisperse,
+    pair_correlation,
+)
+from .sizes import _check_diameters, _check_dim, cell_for_phi
 
 __all__ = [
     "PHI_EQ_MAX",
@@ -85,6 +91,8 @@ class HSDiagnostics(NamedTuple):
     gap_dx: its bin width; n_gap_configs: number of measured configurations.
     snapshots: (n_snapshots, N, d) production configurations (positions ordered like
         ``diameters``), empty if not requested.
+    phase_seconds: wall seconds of (growth incl. compilation, equilibration, production).
+    moves_per_cpu_second: production trial moves per second of process CPU time.
     """
 
     accept_displacement: float
@@ -108,123 +116,8 @@ class HSDiagnostics(NamedTuple):
     gap_dx: float
     n_gap_configs: int
     snapshots: np.ndarray
-
-
-# ----------------------------------------------------------------------------- host checks
-
-
-def _pairs_within(positions, cell, r_cut):
-    """Unordered pairs (i, j, r_ij) with minimum-image distance < r_cut (numpy/scipy)."""
-    from scipy.spatial import cKDTree
-
-    x = np.asarray(positions, np.float64)
-    c = np.asarray(cell, np.float64)
-    s = np.linalg.solve(c, x.T).T
-    s = s - np.floor(s)
-    if np.allclose(c, np.diag(np.diag(c))):
-        box = np.diag(c).copy()
-        xw = np.mod(s * box, box)
-        tree = cKDTree(xw, boxsize=box)
-        pairs = tree.query_pairs(r_cut, output_type="ndarray")
-        i, j = pairs[:, 0], pairs[:, 1]
-        dx = xw[i] - xw[j]
-        dx -= box * np.round(dx / box)
-        return i, j, np.sqrt(np.sum(dx * dx, axis=1))
-    # general (sheared) cell: brute force over the 3^d nearest images, chunked rows
-    d = c.shape[0]
-    imgs = np.array(np.meshgrid(*[[-1, 0, 1]] * d, indexing="ij")).reshape(d, -1).T
-    out_i, out_j, out_r = [], [], []
-    N = len(s)
-    for a in range(0, N, 256):
-        ds = s[a : a + 256, None, :] - s[None, :, :]
-        ds -= np.round(ds)
-        best = np.full(ds.shape[:2], np.inf)
-        for im in imgs:
-            dr = (ds + im) @ c.T
-            best = np.minimum(best, np.sum(dr * dr, axis=-1))
-        ii, jj = np.nonzero(best < r_cut * r_cut)
-        ii = ii + a
-        keep = ii < jj
-        out_i.append(ii[keep]), out_j.append(jj[keep]), out_r.append(np.sqrt(best[ii[keep] - a, jj[keep]]))
-    return np.concatenate(out_i), np.concatenate(out_j), np.concatenate(out_r)
-
-
-def count_overlaps(positions, diameters, cell, rtol: float = 0.0) -> int:
-    """Exact number of overlapping pairs, r_ij < (1 - rtol) (D_i + D_j)/2, minimum image.
-
-    Args: positions (N, d) real space; diameters (N,); cell (d, d) (any shape of cell:
-    orthogonal cells use a periodic k-d tree, others a brute force over 3^d images).
-    """
-    D = _check_diameters(diameters)
-    i, j, r = _pairs_within(positions, cell, float(D.max()))
-    return int(np.sum(r < (1.0 - rtol) * 0.5 * (D[i] + D[j])))
-
-
-def pair_correlation(positions, diameters, cell, r_max, n_bins, *, scaled: bool = False):
-    """Radial distribution function g(r) over all pairs (species-averaged).
-
-    ``g(r_k) = n_k / (N (N - 1) / 2 * v_shell(r_k) / V)``, v_shell the d-dimensional shell
-    volume. With ``scaled=True`` the abscissa is r / sigma_ij (sigma_ij = (D_i + D_j)/2)
-    and the normalisation uses shells in that variable (ideal value still 1 at large r
-    only approximately). Returns (r_centres (n_bins,), g (n_bins,)).
-    """
-    x = np.asarray(positions, np.float64)
-    c = np.asarray(cell, np.float64)
-    D = _check_diameters(diameters)
-    N, d = x.shape
-    V = abs(np.linalg.det(c))
-    cut = float(r_max) * (D.max() if scaled else 1.0)
-    i, j, r = _pairs_within(x, c, cut)
-    if scaled:
-        r = r / (0.5 * (D[i] + D[j]))
-    edges = np.linspace(0.0, float(r_max), int(n_bins) + 1)
-    hist, _ = np.histogram(r, bins=edges)
-    shell = (np.pi * np.diff(edges**2)) if d == 2 else (4.0 / 3.0 * np.pi * np.diff(edges**3))
-    g = hist / (0.5 * N * (N - 1) * shell / V)
-    return 0.5 * (edges[1:] + edges[:-1]), g
-
-
-# ----------------------------------------------------------------------------- pressure
-
-
-def eos_polydisperse(phi, diameters, dim: int) -> float:
-    """Reference compressibility factor Z(phi) of the polydisperse hard-sphere fluid.
-
-    2D: SYH, Santos, Yuste & Lopez de Haro, Mol. Phys. 96, 1 (1999):
-        Z = 1/(1 - phi) + (m1^2 / m2) [Z_s(phi) - 1/(1 - phi)],
-        Z_s = (1 + phi^2/8) / (1 - phi)^2 (Henderson 1975), m_k = <D^k>.
-        Accuracy ~1% for the fluid up to phi ~ 0.7.
-    3D: BMCSL, Z = 1/(1 - phi) + 3 (m1 m2 / m3) phi/(1 - phi)^2
-                   + (m2^3 / m3^2) phi^2 (3 - phi)/(1 - phi)^3, accuracy ~1% up to ~0.5.
-    """
-    d = _check_dim(dim)
-    D = _check_diameters(diameters)
-    m1, m2, m3 = (np.mean(D**k) for k in (1, 2, 3))
-    p = float(phi)
-    if d == 2:
-        zs = (1.0 + p * p / 8.0) / (1.0 - p) ** 2
-        return 1.0 / (1.0 - p) + (m1 * m1 / m2) * (zs - 1.0 / (1.0 - p))
-    return (
-        1.0 / (1.0 - p)
-        + 3.0 * (m1 * m2 / m3) * p / (1.0 - p) ** 2
-        + (m2**3 / m3**2) * p * p * (3.0 - p) / (1.0 - p) ** 3
-    )
-
-
-def compressibility_from_gaps(hist, dx: float, n: int, dim: int, n_configs: int) -> float:
-    """Z = 1 + rho_xi(0)/(d N) from a scaled-gap histogram (see module docstring).
-
-    ``hist[k]`` counts unordered pairs with xi in [k dx, (k+1) dx), summed over
-    ``n_configs`` configurations; log(density) is fitted by a quadratic (weights = counts).
-    """
-    h = np.asarray(hist, np.float64)
-    xc = (np.arange(len(h)) + 0.5) * dx
-    ok = h > 0
-    if ok.sum() < 4:
-        return float("nan")
-    rho = h[ok] / (n_configs * dx)
-    coef = np.polyfit(xc[ok], np.log(rho), 2, w=np.sqrt(h[ok]))
-    return 1.0 + float(np.exp(coef[-1])) / (dim * n)
+    phase_seconds: np.ndarray | None = None
+    moves_per_cpu_second: float = float("nan")
 
 
 # ----------------------------------------------------------------------------- driver
@@ -304,9 +197,9 @@ def hard_sphere_liquid(
         swap_fraction: probability that a trial is (part of) a swap, in [0, 1).
         progress: tqdm bar on stderr.
         n_equil_sweeps: tuned-step equilibration after growth (default n_sweeps // 2).
-        grow_sweeps: length of the growth ramp lam0 -> 1 (more sweeps: gentler).
+        grow_sweeps: fastest growth lam0 -> 1 allowed, in sweeps (more: gentler).
         max_grow_sweeps: give up (RuntimeError) if phi_eq is not reached by then.
-        growth_alpha: fraction of its smallest gap a particle may grow per pass (< 1).
+        growth_alpha: fraction of the smallest scaled gap closed per pass (< 1).
         target_accept: displacement acceptance targeted while tuning delta.
         record_every: passes between F_s / MSD records (default ~ n_sweeps / 200).
         n_z_blocks: blocks over which Z is estimated (``compressibility``).
@@ -360,7 +253,7 @@ def hard_sphere_liquid(
 
     # 1. growth from the lattice to phi_eq
     passes_per_sweep = max(1, round(N / max(1, moves_per_pass_estimate(N, n, d, R))))
-    lam_rate = (1.0 - lam0) / max(1, grow_sweeps * passes_per_sweep)
+    lam_rate = math.log(1.0 / lam0) / max(1, grow_sweeps * passes_per_sweep)  # max growth/pass
     blk = 20
     grown = False
     while moves(st) < max_grow_sweeps * N:
@@ -376,6 +269,7 @@ def hard_sphere_liquid(
             f"{max_grow_sweeps} sweeps (too dense for this N / polydispersity?)"
         )
     n_grow = moves(st) / N
+    t_grown = time.perf_counter()
     # 2. equilibration with step-size tuning
     if bar is not None:
         bar.set_description("hard spheres: equilibrate")
@@ -402,6 +296,7 @@ def hard_sphere_liquid(
     hist_tot = np.zeros(nbins)
     n_cfg = 0
     t_prod = time.perf_counter()
+    cpu_prod = time.process_time()
     target_moves = n_sweeps * N
     snap_at = set(np.linspace(0, target_moves, n_snapshots + 1)[1:].astype(np.int64)) if n_snapshots else set()
     snap_marks = sorted(snap_at)
@@ -437,6 +332,7 @@ def hard_sphere_liquid(
             break
     jax.block_until_ready(st)
     t_end = time.perf_counter()
+    cpu_end = time.process_time()
     if bar is not None:
         bar.close()
     c = np.asarray(st.counts) - c0
@@ -470,6 +366,8 @@ def hard_sphere_liquid(
         gap_dx=float(dx),
         n_gap_configs=n_cfg,
         snapshots=np.array(snaps) if snaps else np.zeros((0, N, d)),
+        phase_seconds=np.array([t_grown - t_start, t_prod - t_grown, t_end - t_prod]),
+        moves_per_cpu_second=float((c[0] + c[2]) / max(cpu_end - cpu_prod, 1e-9)),
     )
     return pos, np.eye(d) * L, diag
 
