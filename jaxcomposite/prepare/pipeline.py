@@ -154,7 +154,8 @@ def write_prepared(path, prep: Prepared, spec: PrepareSpec) -> None:
     from ..io import write_state
 
     with h5py.File(path, "w") as f:
-        write_state(f, prep.state, **{k: v for k, v in spec._asdict().items() if k != "dim"})
+        write_state(f, prep.state, **{k: v for k, v in spec._asdict().items()
+                                      if k not in ("dim", "kappa_m")})
         write_state(f.create_group("hard_sphere"), prep.hard_sphere, phi_eq=spec.phi_eq)
         write_state(f.create_group("uncured"), prep.uncured)
         g = f.create_group("diagnostics")
