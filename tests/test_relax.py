@@ -7,13 +7,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import TIGHT, energy_j, forces_j, response
+from conftest import N2, TIGHT, cured, energy_j, forces_j, random_state, relaxed, response
 
 from jaxcomposite import cell as cl
 from jaxcomposite import neighbors as nb
 
 rx = importlib.import_module("jaxcomposite.relax")  # the module (jc.relax is the function)
-P = rx.RelaxParams()
+P = TIGHT  # one static parameter set for the whole suite: one compile per shape
 
 
 def _noisy(s, seed, amp=0.02):
@@ -43,11 +43,11 @@ def test_relax_with_neighbor_list_equals_all_pairs(pack2d):
     assert bool(ia.converged) and bool(ib.converged) and not bool(ib.overflow)
     np.testing.assert_allclose(np.asarray(b.positions), np.asarray(a.positions), atol=1e-9)
     assert float(energy_j(b, nl2.pairs)) == pytest.approx(float(energy_j(a)), rel=1e-12)
-    # an undersized list overflows and is regrown by the host wrapper
-    small = nb.rebuild(s0.positions, s0.cell, s0.diameters, 0.2, 10)
-    assert bool(small.overflow)
-    c, nl3, ic = rx.relax(s0, small, params=TIGHT)
-    assert bool(ic.converged) and nl3.pairs.idx.shape[0] > 10
+    # an overflowing list is regrown by the host wrapper and the minimisation resumed
+    # (genuine overflow of a rebuild: test_neighbors; same capacity here, so no recompile)
+    over = nl._replace(overflow=jnp.asarray(True))
+    c, nl3, ic = rx.relax(s0, over, params=TIGHT)
+    assert bool(ic.converged) and not bool(nl3.overflow)
     np.testing.assert_allclose(np.asarray(c.positions), np.asarray(a.positions), atol=1e-9)
 
 
@@ -69,7 +69,11 @@ def _check(out_s, out_i, singles):
 
 
 def test_vmap_relax_over_samples(pack2d):
-    starts = [_noisy(pack2d, k) for k in (2, 3, 4)]
+    """Three different samples of equal N (and equal M = 3N springs, the 2D periodic
+    Delaunay count), each cured and kicked off balance, relaxed in one vmap."""
+    samples = [pack2d] + [relaxed(random_state(N2, 2, 0.90, seed)) for seed in (3, 4)]
+    starts = [_noisy(cured(s, 1e-3), k) for k, s in enumerate(samples)]
+    assert len({s.n_springs for s in starts}) == 1
     out_s, out_i = _relax_v(_stack(starts))
     _check(out_s, out_i, [(lambda r: (r[0], r[2]))(rx.relax(s, params=TIGHT)) for s in starts])
 

@@ -45,7 +45,9 @@ def test_G_linear_response_vs_finite_difference(name, cases):
     s = cases[name]
     r = response(s)
     assert bool(r.solve.converged) and float(r.solve.residual) < 1e-10
-    g_fd = fd_G(s, h=1e-6)
+    # central differences at h = 1e-6 and 5e-7 with Richardson extrapolation: near a shear
+    # instability the h^2 error alone is ~4e-6 (3D pre-sheared); extrapolated it is ~1e-9
+    g_fd = fd_G(s, h=1e-6, richardson=True)
     err = abs(float(r.G) / g_fd - 1)
     REPORT[name] = err
     print(f"G[{name}] LR={float(r.G):.12g} FD={g_fd:.12g} rel={err:.2e}")
@@ -219,7 +221,7 @@ def test_subisostatic_kappa_1e7_network(subiso2d):
     assert float(r.z_nr) < 4.0
     assert bool(r.solve.converged)
     h = 1e-7
-    st, _, info = rx.relax(cl.shear(s, h), params=rx.RelaxParams())  # default criterion
+    st, _, info = rx.relax(cl.shear(s, h), params=TIGHT)
     f0 = float(response(cl.shear(s, h), with_G=False).mean_force)
     print("subiso relax: f0", f0, "final", float(info.mean_force), "tol", float(info.tolerance))
     assert bool(info.converged)
