@@ -1,7 +1,9 @@
 """Benchmark of the hard-sphere swap Monte Carlo (jaxcomposite.prepare.hardsphere).
 
 1. Throughput: production trial moves per second (wall and process-CPU) vs N,
-   2D at phi = 0.80 (N = 256, 1024, 4096) and 3D at phi = 0.60 (N = 512, 2000).
+   2D at phi = 0.70 (N = 256, 1024, 4096) and 3D at phi = 0.50 (N = 512, 2000); these
+   densities keep the (gap-limited) growth stage short; the per-move cost depends only
+   weakly on density (the 2D N = 1024 rows of part 2 give it at phi_eq >= 0.80).
 2. Equilibration, 2D N = 1024 (--quick: 256) at phi_eq = 0.80, 0.84, 0.86: sweeps and wall time to
    grow to phi_eq, equilibrate, and the production decorrelation: tau_alpha from the
    self-intermediate scattering function F_s(k = 2 pi / <D>) with the COM drift removed,
@@ -50,6 +52,14 @@ def main():
                     "cpus": os.cpu_count(), "quick": q, "date": time.strftime("%Y-%m-%d %H:%M")},
            "throughput": [], "equilibration": []}
     lines = []
+    res = os.path.join(HERE, "results")
+    os.makedirs(res, exist_ok=True)
+
+    def save():
+        with open(os.path.join(res, tag + ".json"), "w") as f:
+            json.dump(out, f, indent=1, default=float)
+        with open(os.path.join(res, tag + ".txt"), "w") as f:
+            f.write("\n".join(lines) + "\n")
 
     def say(s):
         print(s, flush=True)
@@ -58,7 +68,7 @@ def main():
     say("== throughput (production, step frozen; includes the per-block host work)")
     say(f"{'dim':>3} {'N':>6} {'phi':>5} {'moves/s wall':>13} {'moves/s cpu':>12} "
         f"{'acc_d':>6} {'acc_s':>6} {'load':>5}")
-    cases = [(2, 256, 0.80), (2, 1024, 0.80), (2, 4096, 0.80), (3, 512, 0.60), (3, 2000, 0.60)]
+    cases = [(2, 256, 0.70), (2, 1024, 0.70), (2, 4096, 0.70), (3, 512, 0.50), (3, 2000, 0.50)]
     for dim, n, phi in cases:
         ns = (100 if q else 600) if n <= 1024 else (40 if q else 200)
         D, dg, wall, load = run(dim, n, phi, ns, 50 if q else 200)
@@ -70,6 +80,7 @@ def main():
         say(f"{dim:>3} {n:>6} {phi:>5.2f} {dg.moves_per_second:>13.3e} "
             f"{dg.moves_per_cpu_second:>12.3e} {dg.accept_displacement:>6.3f} "
             f"{dg.accept_swap:>6.3f} {load:>5.2f}")
+        save()
 
     say("")
     n_eq = 256 if q else 1024
@@ -77,7 +88,7 @@ def main():
     say(f"{'phi_eq':>6} {'grow_sw':>8} {'grow_s':>7} {'equil_sw':>8} {'prod_sw':>8} {'wall_s':>7} "
         f"{'tau_a':>9} {'prod/tau':>8} {'Fs_end':>7} {'Z':>7} {'Z_SYH':>6} {'acc_s':>6}")
     budget = {0.80: (400, 200), 0.84: (400, 200), 0.86: (400, 200)} if q else \
-        {0.80: (20000, 10000), 0.84: (30000, 15000), 0.86: (40000, 20000)}
+        {0.80: (12000, 4000), 0.84: (12000, 4000), 0.86: (16000, 4000)}
     curves = {}
     for phi, (ns, ne) in budget.items():
         D, dg, wall, load = run(2, n_eq, phi, ns, ne)
@@ -96,11 +107,11 @@ def main():
         say(f"{phi:>6.2f} {dg.n_grow_sweeps:>8.0f} {dg.phase_seconds[0]:>7.1f} {dg.n_equil_sweeps:>8.0f} "
             f"{dg.sweeps[-1]:>8.0f} {wall:>7.1f} {tau:>9.1f} {row['production_over_tau']:>8.1f} "
             f"{dg.fs[-1]:>7.3f} {dg.z_mean:>7.2f} {row['z_syh']:>6.2f} {dg.accept_swap:>6.3f}")
+        save()
     say("tau_a = nan: F_s stayed above 1/e during the production (decorrelation not reached);")
     say("grow_s includes the one-off JIT compilation.")
 
-    res = os.path.join(HERE, "results")
-    os.makedirs(res, exist_ok=True)
+    save()
     with open(os.path.join(res, tag + ".json"), "w") as f:
         json.dump(out, f, indent=1, default=float)
     with open(os.path.join(res, tag + ".txt"), "w") as f:
