@@ -107,12 +107,16 @@ def batch_neighbors(states: State, skin: float = 0.3, slack: float = 1.5):
 
 
 def shear_curves(states: State, strains=None, direction: int = 1, ctx: Context = Context(),
-                 dgamma_max: float = 2e-3, progress: bool = False):
-    """Vmapped quasi-static simple shear of a batch; returns dict of (B, L) curves.
+                 dgamma_max: float = 2e-3, progress: bool = False, save_at=()):
+    """Vmapped quasi-static simple shear of a batch.
 
     Same schedule and semantics as :func:`jaxcomposite.protocols.shear_curve`; the batch
     advances in lock-step (each while-loop runs until its slowest member is done).
+    Returns (dict of (B, L) curves, final batched state); with ``save_at`` (schedule
+    indices) also the list [(index, batched State)] as a third element.
     """
+    save_at = set(int(i) for i in save_at)
+    saved = []
     if direction not in (1, -1):
         raise ValueError(f"direction: must be +1 or -1, got {direction}")
     strains = log_schedule() if strains is None else np.asarray(strains, np.float64)
@@ -138,7 +142,7 @@ def shear_curves(states: State, strains=None, direction: int = 1, ctx: Context =
             nl = batch_neighbors(states, ctx.skin, slack=2.0)
         raise RuntimeError("neighbour lists kept overflowing")
 
-    for g in strains:
+    for k_pt, g in enumerate(strains):
         ok = np.ones(B, bool)
         iters = np.zeros(B, np.int64)
         incs = _split(g - done, dgamma_max) if g > done else [0.0]
@@ -154,9 +158,14 @@ def shear_curves(states: State, strains=None, direction: int = 1, ctx: Context =
             mean_force=r.mean_force, max_force=r.max_force, solve_residual=r.solve.residual,
             converged=ok, iterations=iters, newton_steps=np.zeros(B, np.int64),
             n_contacts=r.n_contacts, born=r.born))
+        if k_pt in save_at:
+            saved.append((k_pt, states))
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
-    return {k: np.stack([np.asarray(row[k]) for row in rows], axis=1)
-            for k in CURVE_KEYS + EXTRA_KEYS}, states
+    curves = {k: np.stack([np.asarray(row[k]) for row in rows], axis=1)
+              for k in CURVE_KEYS + EXTRA_KEYS}
+    if save_at:
+        return curves, states, saved
+    return curves, states

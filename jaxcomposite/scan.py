@@ -25,8 +25,10 @@ import os
 import sys
 import tomllib
 
+import jax
 import numpy as np
 
+from . import batch as bt
 from . import io
 from . import protocols as pr
 from ._state import State
@@ -139,8 +141,23 @@ def _cached_packing(cache_dir, pkey, ps: PrepareSpec, progress) -> State:
     return prep.uncured
 
 
-def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.Context()):
-    """Run (or resume) a scan, writing one result group per finished curve to ``out``."""
+def _post(state, ps, ctx, kappas=None):
+    """Post-cure pure shear of one state, or (``kappas``) the batch over kappa_m values
+    sharing the springs of ``state`` (post-cure shear then runs unbatched)."""
+    if kappas is not None:
+        return bt.with_kappas(state, kappas)
+    if ps.post_pure_shear:
+        state, _, _ = pr.pure_shear(state, ps.post_pure_shear, ctx)
+    return state
+
+
+def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.Context(),
+             batched: bool = True):
+    """Run (or resume) a scan, writing one result group per finished curve to ``out``.
+
+    With ``batched`` the kappa_m > 0 curves of one packing and direction run as one
+    vmapped batch (:mod:`jaxcomposite.batch`); kappa_m = 0 (no springs) runs alone.
+    """
     s = check_spec(spec)
     strains = pr.log_schedule(s["strain_min"], s["strain_max"], s["strain_points"])
     n_pts = len(strains)
@@ -159,23 +176,42 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
             from tqdm.auto import tqdm
 
             bar = tqdm(total=len(remaining), desc="scan curves")
-        for pkey, ps, km, d, key in remaining:
+        groups: dict = {}
+        for u in remaining:  # one batch per (packing, direction): all its kappa_m > 0
+            pkey, ps, km, d, key = u
+            groups.setdefault((pkey, ps.seed, d, km == 0), []).append(u)
+        for (pkey, seed, d, is_zero), us in groups.items():
+            ps = us[0][1]
             packing = _cached_packing(cache, pkey, ps, progress)
-            state = cure(packing, km)
-            if ps.post_pure_shear:
-                state, _, _ = pr.pure_shear(state, ps.post_pure_shear, ctx)
-            curves, saved, _ = pr.shear_curve(state, strains, d, ctx,
-                                              dgamma_max=s["dgamma_max"], save_at=save,
-                                              progress=progress)
-            attrs = dict(kappa_m=km, phi=ps.phi, phi_eq=ps.phi_eq, seed=ps.seed, dim=ps.dim,
-                         n=ps.n, direction=d, pure_shear=ps.pure_shear, pre_shear=ps.pre_shear,
-                         train_amplitude=ps.train_amplitude, train_cycles=ps.train_cycles,
-                         post_pure_shear=ps.post_pure_shear,
-                         n_unconverged=int(np.sum(~curves["converged"].astype(bool))))
-            curves = {k: np.asarray(v, np.float64) for k, v in curves.items()}
-            store.write_run(key, attrs, curves, states=saved)
-            if bar is not None:
-                bar.update(1)
+            kms = [u[2] for u in us]
+            if is_zero or len(us) == 1 or not batched or ps.post_pure_shear:
+                results = []
+                for u in us:
+                    state = _post(cure(packing, u[2]), ps, ctx)
+                    c, sv, _ = pr.shear_curve(state, strains, d, ctx, dgamma_max=s["dgamma_max"],
+                                              save_at=save, progress=progress)
+                    results.append((c, sv))
+            else:
+                base = _post(cure(packing, 1.0), ps, ctx, kappas=kms)
+                cb, _, svb = bt.shear_curves(base, strains, d, ctx, dgamma_max=s["dgamma_max"],
+                                             progress=progress, save_at=save or [0])
+                results = []
+                for i in range(len(us)):
+                    c = {k: v[i] for k, v in cb.items()}
+                    sv = [(k, jax.tree_util.tree_map(lambda x, i=i: x[i], st))
+                          for k, st in svb if k in save]
+                    results.append((c, sv))
+            for (pkey_, ps_, km, d_, key), (curves, saved) in zip(us, results):
+                attrs = dict(kappa_m=km, phi=ps_.phi, phi_eq=ps_.phi_eq, seed=ps_.seed,
+                             dim=ps_.dim, n=ps_.n, direction=d_, pure_shear=ps_.pure_shear,
+                             pre_shear=ps_.pre_shear, train_amplitude=ps_.train_amplitude,
+                             train_cycles=ps_.train_cycles,
+                             post_pure_shear=ps_.post_pure_shear,
+                             n_unconverged=int(np.sum(~np.asarray(curves["converged"], bool))))
+                curves = {k: np.asarray(v, np.float64) for k, v in curves.items()}
+                store.write_run(key, attrs, curves, states=saved)
+                if bar is not None:
+                    bar.update(1)
         if bar is not None:
             bar.close()
     return out
