@@ -1,0 +1,133 @@
+"""Gradients through whole protocols (jaxcomposite.design) vs finite differences; the optax
+design loop; re-simulation from scratch; events; spec validation."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import TIGHT
+
+from jaxcomposite import _design_objectives as ob
+from jaxcomposite import design as ds
+from jaxcomposite._design_loop import proto_of
+
+PROTO = ds.Protocol(n_eps=1, n_prep=2, cycles=1, n_quarter=1, n_post=1,
+                    strains=(1e-3, 3e-3, 1e-2))
+THETA = dict(phi=None, eps=0.01, gamma_prep=0.02, amplitude=0.004, kappa_m=1e-2,
+             eps_post=0.005)
+
+
+def _loss(theta, packs, obj):
+    c, ev, _ = ds.simulate(theta, packs, PROTO, TIGHT)
+    return float(ob.ensemble_loss(obj, jnp.asarray(c["tau"]), jnp.asarray(c["G"]))), ev
+
+
+@pytest.mark.parametrize("fixture", ["pack2d", "pack3d"])
+def test_protocol_gradient_matches_fd(fixture, request):
+    packs = ds._stack([request.getfixturevalue(fixture)])
+    theta = dict(THETA, phi=float(ds.packing_fraction(packs.diameters[0], packs.cell[0])))
+    obj = {"kind": "G_at_strain", "index": -1, "target": 0.05}
+    L, g, rep = ds.value_and_grad(theta, packs, PROTO, obj, TIGHT)
+    assert np.isfinite(L)
+    gmax = max(abs(float(g[k])) for k in ob.PARAMS)
+    for k in ("phi", "eps", "gamma_prep", "amplitude", "kappa_m", "eps_post"):
+        h = 1e-5 * max(abs(theta[k]), 1e-3)
+
+        def D(hh):
+            tp, tm = dict(theta), dict(theta)
+            tp[k] += hh
+            tm[k] -= hh
+            (lp, ep), (lm, em) = _loss(tp, packs, obj), _loss(tm, packs, obj)
+            return (lp - lm) / (2 * hh)
+
+        fd = (4 * D(h / 2) - D(h)) / 3
+        if k == "amplitude":
+            # an elastic (smooth) training cycle returns to the same minimum: d/dA = 0
+            assert abs(float(g[k])) <= 1e-6 * gmax and abs(fd) <= 1e-5 * gmax, (g[k], fd)
+            continue
+        err = abs(float(g[k]) - fd) / abs(fd)
+        assert err <= 1e-5, (fixture, k, float(g[k]), fd, err)
+
+
+def test_spring_weight_field_gradient(pack2d):
+    packs = ds._stack([pack2d])
+    theta = dict(THETA, phi=float(ds.packing_fraction(pack2d.diameters, pack2d.cell)))
+    c, _, tape = ds.simulate(theta, packs, PROTO, TIGHT)
+    S, M = tape.cure[2].shape
+    rng = np.random.default_rng(3)
+    theta["spring_weights"] = jnp.asarray(1.0 + 0.2 * rng.random((S, M)))
+    obj = {"kind": "G_at_strain", "index": -1, "target": 0.05}
+    _, g, _ = ds.value_and_grad(theta, packs, PROTO, obj, TIGHT)
+    v = jnp.asarray(rng.normal(size=(S, M))) * tape.cure[2]
+    h = 1e-4
+
+    def L(t):
+        th = dict(theta, spring_weights=theta["spring_weights"] + t * v)
+        return _loss(th, packs, obj)[0]
+
+    fd = (4 * (L(h / 2) - L(-h / 2)) / h - (L(h) - L(-h)) / (2 * h)) / 3
+    an = float(jnp.vdot(g["spring_weights"], v))
+    assert abs(an - fd) <= 1e-5 * abs(fd), (an, fd)
+
+
+def test_design_loop_and_resimulation(pack2d, tmp_path):
+    phi = float(ds.packing_fraction(pack2d.diameters, pack2d.cell))
+    raw = {"packing": {"dim": 2, "n": 32, "phi": 0.9, "seeds": [1]},
+           "protocol": {"pure_shear_steps": 1, "pre_shear_steps": 2,
+                        "post_pure_shear_steps": 1, "strains": [1e-3, 3e-3, 1e-2]},
+           "params": {"kappa_m": 1e-2, "gamma_prep": 0.0, "eps": 0.0, "phi": phi},
+           "design": {"vars": ["gamma_prep", "kappa_m"], "lr": 0.1, "steps": 25,
+                      "bounds": {"gamma_prep": [-0.05, 0.05], "kappa_m": [1e-3, 1e-1]}},
+           "objective": {"kind": "G_at_strain", "index": -1, "target": 0.05},
+           "output": {"dir": str(tmp_path)}}
+    packs = ds._stack([pack2d])
+    # a reachable target: G at the last strain of the protocol at (gamma_prep, kappa_m) =
+    # (0.03, 3e-2); the loop starts from (0, 1e-2)
+    tgt = dict(ob.validate_spec(raw)["params"], gamma_prep=0.03, kappa_m=3e-2)
+    c, _, _ = ds.simulate(tgt, packs, proto_of(ob.validate_spec(raw)), TIGHT)
+    raw["objective"]["target"] = float(c["G"][0, 0, -1])
+    spec = ob.validate_spec(raw)
+    res = ds.design_loop(spec, packs)
+    assert res["loss"] <= res["initial_loss"] / 10, (res["initial_loss"], res["loss"])
+    b = spec["design"]["bounds"]
+    for v in spec["design"]["vars"]:
+        assert b[v][0] <= res["theta"][v] <= b[v][1]
+    pred, _, _ = ds.simulate(res["theta"], packs, proto_of(spec), TIGHT)
+    re = ds.resimulate(res["theta"], spec, packs)
+    np.testing.assert_allclose(re["G"], pred["G"], rtol=1e-6)
+    np.testing.assert_allclose(re["tau"], pred["tau"], rtol=1e-6)
+
+
+def test_contact_change_is_flagged(pack2d):
+    packs = ds._stack([pack2d])
+    proto = ds.Protocol(n_eps=1, n_prep=1, n_post=1, strains=(1e-3, 0.05, 0.1))
+    theta = dict(THETA, phi=float(ds.packing_fraction(pack2d.diameters, pack2d.cell)),
+                 amplitude=0.0)
+    _, ev, _ = ds.simulate(theta, packs, proto, TIGHT)
+    kinds = [(e["stage"], k) for e in ev for k in e["kinds"]]
+    assert any(k == "contact_change" and s.startswith("post") for s, k in kinds), ev
+
+
+@pytest.mark.parametrize("patch, key", [
+    ({"objective": {"kind": "nope"}}, "objective.kind"),
+    ({"design": {"vars": ["kappa_m"], "bounds": {"kappa_m": [1e-3, 20.0]}}},
+     "design.bounds.kappa_m"),
+    ({"packing": {"dim": 4, "n": 32}}, "packing.dim"),
+    ({"protocol": {"strains": [0.1, 0.01]}}, "protocol.strains"),
+    ({"params": {"eps": 0.9}}, "params.eps"),
+    ({"objective": {"kind": "asymmetry", "target": 1.0}}, "protocol.directions"),
+    ({"design": {"vars": ["kappa_m"], "speed": 1}}, "design"),
+])
+def test_bad_spec_clear_error(patch, key, tmp_path):
+    raw = {"packing": {"dim": 2, "n": 32}, "design": {"vars": ["kappa_m"]},
+           "objective": {"kind": "G_at_strain", "target": 0.1}}
+    for k, v in patch.items():
+        raw[k] = v
+    with pytest.raises((ValueError, KeyError, TypeError)) as e:
+        ob.validate_spec(raw)
+    assert key in str(e.value)
+    p = tmp_path / "bad.toml"
+    p.write_text("[design\nvars = 1")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        ds.load_design_spec(str(p))
