@@ -25,7 +25,7 @@ OBSERVABLE_KEYS = ("energy", "tau", "pressure", "G", "z_nr", "n_rattlers", "mean
 _response = jax.jit(response, static_argnames=("method", "with_G"))
 
 
-def pairs_for(state: State, dense_max: int = 1024, skin: float = 0.3):
+def pairs_for(state: State, dense_max: int = 128, skin: float = 0.3):
     """(pairs, neighbour list or None) appropriate for the size of ``state``."""
     if state.positions.shape[0] <= dense_max:
         return nb.all_pairs(state.positions.shape[0]), None

@@ -42,7 +42,7 @@ class Context(NamedTuple):
 
     params: RelaxParams = RelaxParams()
     method: str = "auto"
-    dense_max: int = 1024
+    dense_max: int = 128
     skin: float = 0.3
 
 

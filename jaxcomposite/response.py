@@ -93,11 +93,16 @@ def response(state: State, pairs: Pairs, method: str = "auto", rtol: float = 1e-
     f = hs.bond_forces(b, n)
     fn = jnp.linalg.norm(f, axis=-1)
     sigma, tau, p = stress_tau_pressure(b, V)
-    born = hs.shear_born(b) / V
+    act = active_particles(state, ci.rattler)
+    # Rattlers are removed from the mechanics: bonds touching one carry no stiffness in
+    # Born, Xi and H (a weak rattler contact would otherwise tether an active particle and
+    # break the translation invariance of H restricted to the active particles). The
+    # stress keeps every force.
+    bm = b._replace(K=jnp.where((act[b.i] & act[b.j])[:, None, None], b.K, 0.0))
+    born = hs.shear_born(bm) / V
     if with_G:
-        xi = hs.shear_xi(b, n)
-        act = active_particles(state, ci.rattler)
-        u, info = linsolve.solve(b, -xi, act, method=method, rtol=rtol)
+        xi = hs.shear_xi(bm, n)
+        u, info = linsolve.solve(bm, -xi, act, method=method, rtol=rtol)
         G = born + jnp.vdot(xi, u) / V
         mean_d = jnp.mean(state.diameters)
         una2 = jnp.mean(jnp.sum((u / mean_d) ** 2, axis=-1))

@@ -1,0 +1,67 @@
+"""G at kappa_m = 0 when a rattler keeps a weak contact with the backbone.
+
+Regression for a tethering bug: the rattler's weak bond broke the translation invariance of
+H restricted to the active particles and shifted G by ~2 %. The reference is the dense
+pseudo-inverse of the full Hessian (rattler degrees of freedom included).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxcomposite as jc
+from jaxcomposite import hessian as hs
+from jaxcomposite import response_module as rs
+from jaxcomposite.contacts import contact_info
+
+
+def _jammed(seed=11, n=64, phi=0.87):
+    rng = np.random.default_rng(seed)
+    D = rng.uniform(0.7, 1.3, n)
+    D /= D.mean()
+    L = np.sqrt(np.sum(np.pi * D**2 / 4) / phi)
+    s = jc.make_state(rng.uniform(0, L, (n, 2)), D, L * np.eye(2))
+    s, _, info = jc.relax(s)
+    assert bool(info.converged)
+    return s
+
+
+def _reference_G(state, pairs):
+    n, d = state.positions.shape
+    b = hs.bonds(state, pairs)
+    H = np.asarray(hs.dense(b, n))
+    xi = np.asarray(hs.shear_xi(b, n)).reshape(-1)
+    V = float(jc.cell.volume(state.cell))
+    Hp = np.linalg.pinv(H, rcond=1e-12, hermitian=True)
+    return (float(hs.shear_born(b)) - xi @ Hp @ xi) / V
+
+
+def test_weak_rattler_contact_does_not_tether():
+    s = _jammed()
+    n = s.positions.shape[0]
+    pairs = jc.all_pairs(n)
+    ci = contact_info(s, pairs)
+    ratt = np.flatnonzero(np.asarray(ci.rattler))
+    assert ratt.size, "fixture needs a rattler"
+    r = int(ratt[0])
+    R = np.asarray(s.positions)
+    act = np.flatnonzero(~np.asarray(ci.rattler))
+    cell = np.asarray(s.cell)
+    ds = (R[act] - R[r]) @ np.linalg.inv(cell).T
+    dr = (ds - np.round(ds)) @ cell.T
+    gap = np.linalg.norm(dr, axis=1) - 0.5 * (np.asarray(s.diameters)[act] + float(s.diameters[r]))
+    j = int(act[np.argmin(gap)])
+    k = int(np.argmin(gap))
+    # Move the rattler towards j until it overlaps it by 1e-8 of the contact distance.
+    unit = dr[k] / np.linalg.norm(dr[k])
+    sig = 0.5 * (float(s.diameters[j]) + float(s.diameters[r]))
+    R2 = R.copy()
+    R2[r] = R[r] + unit * (gap[k] + 1e-8 * sig)
+    s2 = s._replace(positions=jnp.asarray(R2))
+    ci2 = contact_info(s2, pairs)
+    assert bool(ci2.rattler[r]) and not bool(ci2.rattler[j])
+    got = float(rs.response(s2, pairs, method="dense").G)
+    ref = _reference_G(s2, pairs)
+    assert abs(got / ref - 1) < 1e-7, (got, ref)
+    got_cg = float(rs.response(s2, pairs, method="cg", rtol=1e-12).G)
+    assert abs(got_cg / ref - 1) < 1e-7
