@@ -1,0 +1,193 @@
+"""Scans: spec validation names the bad key; a tiny scan is written, resumes without
+rewriting, refuses a different spec without touching the file, survives SIGKILL mid-run
+(resume == uninterrupted to 1e-10), and batched == unbatched.
+
+Cost control: one reference scan prepares the packings (hard-sphere MC + compression);
+every later scan starts from a copy of its packing cache (``<results>.cache/``), so only
+the shear curves run again, at the same shapes (compiled once per session).
+"""
+
+import hashlib
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from jaxcomposite import io
+from jaxcomposite import protocols as pr
+from jaxcomposite.scan import DEFAULTS, check_spec, run_scan, units
+
+# n = 40 is the smallest 2D size the hard-sphere stage accepts at phi_eq = 0.80 (box side
+# >= 4 D_max); same n as tests/test_pipeline.py so the MC compiles once per session.
+SPEC = dict(n=40, samples=2, phi_eq=[0.80], phi=[0.81], kappa_m=[0.0, 1e-5], strain_points=3,
+            hs_sweeps=50, strain_min=1e-4, strain_max=1e-2, dgamma_max=5e-3, directions=[1, -1])
+N_RUNS = 2 * 2 * 2
+
+
+def _sha(path):
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def _curves(path):
+    return {k: c for k, _, c in io.iter_runs(path)}
+
+
+def _with_cache(src_results, dst_results):
+    """Seed ``dst``'s packing cache with the packings prepared for ``src``."""
+    shutil.copytree(src_results + ".cache", dst_results + ".cache")
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The uninterrupted scan of SPEC (prepares the packings)."""
+    path = str(tmp_path_factory.mktemp("scan") / "ref.h5")
+    run_scan(SPEC, path, batched=False)
+    return path
+
+
+# ----------------------------------------------------------------------- spec checking
+@pytest.mark.parametrize("bad, key", [
+    (dict(bogus=1), "bogus"),
+    (dict(n="40"), "n"),
+    (dict(samples=1.5), "samples"),
+    (dict(dim=True), "dim"),
+    (dict(strain_max="big"), "strain_max"),
+    (dict(kappa_m=["x"]), "kappa_m"),
+    (dict(kappa_m=[]), "kappa_m"),
+    (dict(kappa_m=[-1e-6]), "kappa_m"),
+    (dict(directions=[2]), "directions"),
+    (dict(samples=0), "samples"),
+    (dict(strain_points=1), "strain_points"),
+    (dict(dgamma_max=0.1), "dgamma_max"),
+    (dict(strain_min=0.5, strain_max=0.1), "strain_min"),
+    (dict(phi=[0.95]), "phi"),
+    (dict(phi_eq=[0.85], phi=[0.84]), "phi"),
+    (dict(dim=4), "dim"),
+    (dict(n=3), "n"),
+    (dict(train_amplitude=[-0.1]), "train_amplitude"),
+    (dict(train_cycles=-1, train_amplitude=[0.1]), "train_cycles"),
+])
+def test_check_spec_rejects_naming_the_key(bad, key):
+    with pytest.raises(ValueError, match=rf"\b{key}\b"):
+        check_spec(dict(SPEC, **bad))
+
+
+def test_check_spec_fills_defaults_and_counts_units():
+    s = check_spec(dict(kappa_m=0.0))  # a scalar is accepted as a one-element list
+    assert s["kappa_m"] == [0.0] and set(s) == set(DEFAULTS)
+    s = check_spec(SPEC)
+    keys = [u[4] for u in units(s)]
+    assert len(keys) == N_RUNS == len(set(keys))
+
+
+# ----------------------------------------------------------------- write, resume, refuse
+def test_scan_writes_result_contract(reference):
+    runs = list(io.iter_runs(reference))
+    assert len(runs) == N_RUNS
+    sched = pr.log_schedule(SPEC["strain_min"], SPEC["strain_max"], SPEC["strain_points"])
+    seen = set()
+    for key, attrs, c in runs:
+        assert set(io.CURVES) <= set(c)
+        assert {len(v) for v in c.values()} == {len(sched)}
+        for a in ("kappa_m", "phi", "phi_eq", "seed", "dim", "n", "direction"):
+            assert a in attrs, (key, a)
+        assert attrs["n"] == 40 and attrs["dim"] == 2 and attrs["phi"] == pytest.approx(0.81)
+        np.testing.assert_array_equal(c["strain"], attrs["direction"] * sched)
+        assert np.all(c["converged"] == 1) and attrs["n_unconverged"] == 0
+        seen.add((attrs["seed"], attrs["kappa_m"], attrs["direction"]))
+        if attrs["kappa_m"] > 0:  # the spring network is rigid: G > 0 from the first point
+            assert np.all(c["G"] > 0)
+    assert seen == {(s, k, d) for s in (0, 1) for k in (0.0, 1e-5) for d in (1, -1)}
+    with h5py.File(reference, "r") as f:
+        assert f.attrs["dtype"] == "float64" and "spec" in f.attrs
+        g = f["runs"][runs[0][0]]
+        steps = sorted(int(sg.attrs["step"]) for sg in g["states"].values())
+        assert steps == [0, len(sched) - 1]
+        io.load_state(g["states"]["step_0"])
+
+
+def test_resume_writes_nothing_new(reference):
+    before = _sha(reference)
+    t = time.perf_counter()
+    run_scan(SPEC, reference, batched=False)
+    assert time.perf_counter() - t < 20  # no curve recomputed (only the file is opened)
+    assert _sha(reference) == before
+    assert len(io.finished_runs(reference)) == N_RUNS
+
+
+def test_different_spec_refuses_and_leaves_file(reference):
+    before = _sha(reference)
+    with pytest.raises(io.SpecMismatchError, match="strain_points"):
+        run_scan(dict(SPEC, strain_points=4), reference)
+    assert _sha(reference) == before
+    assert not os.path.exists(io._store.parts_dir(reference)) or not os.listdir(
+        io._store.parts_dir(reference))
+
+
+# --------------------------------------------------------------------------- SIGKILL
+def test_sigkill_mid_scan_then_resume_equals_uninterrupted(reference, tmp_path):
+    path = str(tmp_path / "killed.h5")
+    _with_cache(reference, path)
+    code = ("from jaxcomposite.scan import run_scan; "
+            f"run_scan({SPEC!r}, {path!r}, batched=False)")
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, start_new_session=True)
+    n_done, t0 = 0, time.time()
+    try:
+        while time.time() - t0 < 400:
+            n_done = len(io.finished_runs(path))
+            if n_done >= 1 or proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(30)
+    out = proc.stdout.read().decode(errors="replace")
+    assert proc.returncode == -signal.SIGKILL, out[-3000:]
+    partial = io.finished_runs(path)  # a SIGKILLed writer leaves a readable file
+    assert 1 <= len(partial) < N_RUNS, (len(partial), out[-2000:])
+    run_scan(SPEC, path, batched=False)  # resume (stale lock of the dead writer is cleared)
+    ref, got = _curves(reference), _curves(path)
+    assert set(got) == set(ref) and len(got) == N_RUNS
+    for key in ref:
+        for name in io.CURVES:
+            np.testing.assert_allclose(got[key][name], ref[key][name], rtol=1e-10,
+                                       atol=1e-300, err_msg=f"{key}/{name}")
+    assert not os.path.exists(io._store.parts_dir(path)) or not os.listdir(
+        io._store.parts_dir(path))
+
+
+# --------------------------------------------------------------------------- batched
+def test_batched_equals_unbatched(reference, tmp_path):
+    # Two kappa_m > 0 per packing: the batched path vmaps them as one batch.
+    spec = dict(SPEC, samples=1, kappa_m=[0.0, 1e-5, 1e-4], directions=[1])
+    a, b = str(tmp_path / "batched.h5"), str(tmp_path / "loop.h5")
+    for p in (a, b):
+        _with_cache(reference, p)
+    run_scan(spec, a, batched=True)
+    run_scan(spec, b, batched=False)
+    ca, cb = _curves(a), _curves(b)
+    assert set(ca) == set(cb) and len(ca) == 3
+    for key in ca:
+        for name in io.CURVES:  # same tolerance as tests/test_batch.py (vmap vs loop)
+            if name == "mean_force":  # residual of the minimiser (lock-step batch): tiny
+                assert np.all(ca[key][name] < 1e-10) and np.all(cb[key][name] < 1e-10)
+                continue
+            np.testing.assert_allclose(ca[key][name], cb[key][name], rtol=1e-9, atol=1e-18,
+                                       err_msg=f"{key}/{name}")
+    # the batched run with kappa_m = 1e-5 is the reference scan's curve of the same packing
+    ref = _curves(reference)
+    k = [k for k in ca if "/k1e-05/R" in k and "/s0/" in k][0]
+    np.testing.assert_allclose(ca[k]["tau"], ref[k]["tau"], rtol=1e-9, atol=1e-18)
