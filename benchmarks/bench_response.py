@@ -65,6 +65,18 @@ def _ref_step(state, pairs, x0, rtol):
 
 
 def reference_G(state, pairs, restarts: int = 6):
+    """Independent reference: the numpy pseudo-inverse of the full Hessian (rattler
+    degrees of freedom included, translations as zero modes) for N <= 1024; above, CG at
+    rtol 1e-14 with restarts."""
+    n, d = state.positions.shape
+    if n <= 1024:
+        b = hs.bonds(state, pairs)
+        H = np.asarray(hs.dense(b, n))
+        xi = np.asarray(hs.shear_xi(b, n)).reshape(-1)
+        V = float(volume(state.cell))
+        Hp = np.linalg.pinv(H, rcond=1e-13, hermitian=True)
+        G = (float(hs.shear_born(b)) - xi @ Hp @ xi) / V
+        return float(G), float("nan"), 0
     u = jnp.zeros_like(state.positions)
     best = (None, np.inf, 0)
     its = 0
@@ -193,7 +205,7 @@ def main():
                 speedup=(jbest["wall"] / best["wall"]) if (best and jbest) else None))
     md = [f"# bench_response ({'quick' if args.quick else 'full'})", "",
           "G of jammed 2D packings (phi = 0.86, kappa_m = 0) and their cured versions. "
-          "Warm wall times (s); rel err against a CG reference (rtol 1e-14 with restarts). "
+          "Warm wall times (s); rel err against an independent reference (numpy pseudo-inverse of the full Hessian for N <= 1024, CG rtol 1e-14 above). "
           "`lr` = fastest package linear response with rel err <= 1e-9; `jax-md` = "
           "athermal_moduli on the same energy and pairs, converted with "
           "G = C_xyxy + (sigma_xx - 3 sigma_yy)/4; `fd` = best finite difference.", "",
