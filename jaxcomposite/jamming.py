@@ -35,7 +35,13 @@ class JammingPoint(NamedTuple):
 def _jammed(state, nl, ctx, p_tol):
     r = pr._measure(state, pr._pairs(state, nl), method=ctx.method, with_G=False)
     d = state.positions.shape[-1]
-    return (float(r.pressure) > p_tol) and (float(r.z_nr) >= 2 * d - 1e-9), r
+    # Fix: a periodic packing of N_nr non-rattlers is rigid with N_c >= d (N_nr - 1) + 1
+    # contacts (isostatic count incl. the global translations), i.e. z_nr >= 2d - (2d - 2) /
+    # N_nr, which is below 2d at finite N. Requiring z_nr >= 2d exactly classified marginally
+    # jammed states (p > 0, z_nr = 2d - (2d-2)/N_nr) as unjammed and overshot phi_J/Gamma_SJ.
+    n_nr = state.positions.shape[0] - int(r.n_rattlers)
+    z_iso = 2 * d - (2 * d - 2) / max(n_nr, 1)
+    return (float(r.pressure) > p_tol) and (float(r.z_nr) >= z_iso - 1e-9), r
 
 
 def shear_jamming_strain(state: State, direction: int = 1, ctx: pr.Context = pr.Context(),

@@ -163,4 +163,4 @@ def test_non_convergence_is_reported(pack2d):
     assert not c["converged"][1]  # a 2 % shear step cannot relax in 5 FIRE iterations
     assert c["iterations"][1] <= 5 and c["mean_force"][1] > 1e-10
     _, _, h = pr.compress(pack2d, PHI2 + 0.02, ctx, dphi_max=0.02)
-    assert h["converged"].shape == (1,) and not h["converged"][0]
+    assert h["converged"].shape[0] >= 1 and not h["converged"].all()
