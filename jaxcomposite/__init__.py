@@ -10,6 +10,20 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
+
+def _cache_from_env() -> None:
+    """Opt-in persistent XLA compilation cache: set JAXCOMPOSITE_CACHE to a directory."""
+    import os
+
+    path = os.environ.get("JAXCOMPOSITE_CACHE", "")
+    if path and path.lower() not in ("0", "off", "none"):
+        os.makedirs(path, exist_ok=True)
+        _jax.config.update("jax_compilation_cache_dir", path)
+        _jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+_cache_from_env()
+
 from importlib.metadata import PackageNotFoundError as _PNF
 from importlib.metadata import version as _version
 
