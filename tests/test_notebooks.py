@@ -17,7 +17,6 @@ def test_there_are_notebooks():
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=os.path.basename)
 def test_notebook_runs(path, monkeypatch, tmp_path):
     monkeypatch.setenv("JAXCOMPOSITE_SMALL", "1")
-    monkeypatch.setenv("JAXCOMPOSITE_CACHE", "off")
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=900, kernel_name="python3",
                    resources={"metadata": {"path": str(tmp_path)}}).execute()
