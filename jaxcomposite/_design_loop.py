@@ -8,6 +8,7 @@ import os
 import sys
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -78,7 +79,8 @@ def design_loop(spec: dict, packs=None, log=None, progress: bool = False):
     lo = jnp.asarray([_to_z(v, D["bounds"][v][0], spec) for v in vs])
     hi = jnp.asarray([_to_z(v, D["bounds"][v][1], spec) for v in vs])
     opt = optax.adam(D["lr"])
-    state = opt.init(z)
+    with jax.numpy_dtype_promotion("standard"):
+        state = opt.init(z)
     hist, best = [], (math.inf, dict(theta))
     for it in range(D["steps"]):
         th = dict(theta, **{v: _from_z(v, float(z[i]), spec) for i, v in enumerate(vs)})
@@ -101,8 +103,9 @@ def design_loop(spec: dict, packs=None, log=None, progress: bool = False):
             best = (loss, th)
         if loss <= D["tol"]:
             break
-        upd, state = opt.update(gz, state, z)
-        z = jnp.clip(optax.apply_updates(z, upd), lo, hi)  # projection onto the box
+        with jax.numpy_dtype_promotion("standard"):  # optax mixes int32 step counts
+            upd, state = opt.update(gz, state, z)
+            z = jnp.clip(optax.apply_updates(z, upd), lo, hi)  # projection onto the box
     return {"theta": best[1], "loss": best[0], "initial_loss": hist[0]["loss"],
             "history": hist}
 

@@ -179,7 +179,7 @@ def validate_spec(raw: dict) -> dict:
     _unknown(bounds, vs, "design.bounds")
     D["bounds"] = {}
     for v in vs:
-        lo, hi = bounds.get(v, RANGES[v])
+        lo, hi = bounds.get(v, (1e-8, 1.0) if v == "kappa_m" else RANGES[v])
         if not (RANGES[v][0] <= lo < hi <= RANGES[v][1]):
             raise ValueError(f"design.bounds.{v}: need {RANGES[v][0]} <= lo < hi <= "
                              f"{RANGES[v][1]}, got [{lo}, {hi}]")

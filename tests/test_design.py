@@ -59,7 +59,7 @@ def test_spring_weight_field_gradient(pack2d):
     theta["spring_weights"] = jnp.asarray(1.0 + 0.2 * rng.random((S, M)))
     obj = {"kind": "G_at_strain", "index": -1, "target": 0.05}
     _, g, _ = ds.value_and_grad(theta, packs, PROTO, obj, TIGHT)
-    v = jnp.asarray(rng.normal(size=(S, M))) * tape.cure[2]
+    v = jnp.asarray(rng.normal(size=(S, M))) * tape.cure[2].astype(jnp.float64)
     h = 1e-4
 
     def L(t):
