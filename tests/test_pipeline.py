@@ -26,6 +26,7 @@ TINY = PrepareSpec(dim=2, n=40, phi_eq=0.80, phi=0.805, seed=3, kappa_m=1e-5, hs
     (dict(n=8), "n"),
     (dict(n=20), "n"),  # >= 16 but the periodic cell is too small
     (dict(n=40.5), "n"),
+    (dict(n=32), "n"),  # cell fine at phi, but too small for the hard-sphere stage at phi_eq
     (dict(dim=4), "dim"),
     (dict(dim=1), "dim"),
     (dict(train_amplitude=-0.1), "train_amplitude"),

@@ -71,6 +71,7 @@ def reference(tmp_path_factory):
     (dict(phi_eq=[0.85], phi=[0.84]), "phi"),
     (dict(dim=4), "dim"),
     (dict(n=3), "n"),
+    (dict(n=32), "n"),  # too small for the hard-sphere stage at phi_eq = 0.80
     (dict(train_amplitude=[-0.1]), "train_amplitude"),
     (dict(train_cycles=-1, train_amplitude=[0.1]), "train_cycles"),
 ])

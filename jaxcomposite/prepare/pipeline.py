@@ -21,7 +21,7 @@ from .. import protocols as pr
 from .._state import State, make_state
 from .cure import cure
 from .hardsphere import hard_sphere_liquid
-from .sizes import sample_diameters
+from .sizes import cell_for_phi, sample_diameters
 
 PHI_MAX = {2: 0.91, 3: 0.74}  # above close packing of the polydisperse mixture
 
@@ -92,6 +92,16 @@ def validate(spec: PrepareSpec) -> PrepareSpec:
             f"(box side {side:.2f} < 5 mean diameters); use n >= "
             f"{int(np.ceil(5.0**spec.dim * spec.phi / (np.pi / 4 if spec.dim == 2 else np.pi / 6)))}"
         )
+    # Fix: the hard-sphere stage needs a box at phi_eq holding >= 4 cells of side D_max
+    # (hardsphere._validate); check it here with the very diameters prepare() will draw
+    # (cheap numpy), so e.g. n=32, phi_eq=0.80 fails before any work and inside
+    # check_spec / the CLI's validation instead of mid-run with a traceback.
+    dia = sample_diameters(int(spec.seed), int(spec.n), spec.dim)
+    L_eq = float(np.asarray(cell_for_phi(dia, spec.phi_eq, spec.dim))[0, 0])
+    if int(np.floor(L_eq / float(dia.max()) * (1 - 1e-12))) < 4:
+        raise ValueError(
+            f"n: too small for the hard-sphere stage at phi_eq={spec.phi_eq} in {spec.dim}D "
+            f"(box side {L_eq:.3f} < 4 D_max = {4 * float(dia.max()):.3f}); use more particles")
     return spec
 
 
