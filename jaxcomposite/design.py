@@ -209,8 +209,11 @@ class Tape(NamedTuple):
     Fpost: dict
 
 
-def _events(stage, k, diag, conv, prev_keys):
+def _events(stage, k, diag, conv, prev_keys, track=None):
     keys, margin, lam = (np.asarray(a) for a in diag)
+    if track is not None:
+        track["min_margin"] = np.minimum(track["min_margin"], margin)
+        track["min_lambda"] = np.fmin(track["min_lambda"], lam)
     ev = []
     for s in range(keys.shape[0]):
         kinds = []
@@ -240,14 +243,16 @@ def simulate(theta: dict, packs: State, proto: Protocol, p: RelaxParams = RelaxP
     Fpre = pre_Fs(th, proto, phi0, d)
     packs = pad_packs(packs) if packs.springs.shape[-2] == 0 else packs
     st, events, keys, pre = packs, [], None, []
+    S = packs.positions.shape[0]
+    track = {"min_margin": np.full(S, np.inf), "min_lambda": np.full(S, np.nan)}
     for k, F in enumerate(Fpre):
         R, conv, diag, _ = _fwd(st, F, p, eig, True, method)
         pre.append((_fl(st), R))
-        ev, keys = _events("pre", k, diag, conv, keys)
+        ev, keys = _events("pre", k, diag, conv, keys, track)
         events += ev
         st = st._replace(positions=R, cell=jnp.einsum("ij,sjk->sik", F, st.cell))
     springs, mask = cure_topology(st.positions, st.cell, spring_capacity(n, d))
-    S, M = mask.shape
+    M = mask.shape[1]
     w = th.get("spring_weights", jnp.ones((S, M)))
     if w.shape != (S, M):
         raise ValueError(f"spring_weights: expected shape {(S, M)}, got {w.shape}")
@@ -262,7 +267,7 @@ def simulate(theta: dict, packs: State, proto: Protocol, p: RelaxParams = RelaxP
         for k, F in enumerate(Fp):
             R, conv, diag, o = _fwd(st, F, p, eig, True, method)
             post[r].append((_fl(st), R))
-            ev, keys = _events(f"post{r:+d}", k, diag, conv, keys)
+            ev, keys = _events(f"post{r:+d}", k, diag, conv, keys, track)
             events += ev
             rows.append(np.asarray(o))
             st = st._replace(positions=R, cell=jnp.einsum("ij,sjk->sik", F, st.cell))
@@ -272,6 +277,7 @@ def simulate(theta: dict, packs: State, proto: Protocol, p: RelaxParams = RelaxP
         curves["G"].append(rows[..., 1])
         curves["pressure"].append(rows[..., 2])
     curves = {k: np.stack(v, axis=1) for k, v in curves.items()}
+    curves.update(track)  # smallest |overlap| of active pairs / lowest relative eigenvalue
     tape = Tape(pre, (fl_pre, springs, mask), post, Fpre, Fpost)
     return curves, events, tape
 

@@ -31,8 +31,11 @@ def test_protocol_gradient_matches_fd(fixture, request):
     L, g, rep = ds.value_and_grad(theta, packs, PROTO, obj, TIGHT)
     assert np.isfinite(L)
     gmax = max(abs(float(g[k])) for k in ob.PARAMS)
+    # FD steps well inside the smooth segment: below 1% of the smallest |overlap| of any
+    # active pair along the whole protocol (the distance to the next contact change)
+    margin = float(np.min(rep["curves"]["min_margin"]))
     for k in ("phi", "eps", "gamma_prep", "amplitude", "kappa_m", "eps_post"):
-        h = 1e-5 * max(abs(theta[k]), 1e-3)
+        h = min(1e-5 * max(abs(theta[k]), 1e-3), 1e-2 * margin)
 
         def D(hh):
             tp, tm = dict(theta), dict(theta)
