@@ -5,7 +5,9 @@ force scale f_s = mean |g_b| over the bonds that carry force (contacts and sprin
 
     converged  <=>  mean_F <= min(atol, rtol * f_s)       (atol = 5e-13, rtol = 1e-9)
 
-``atol`` is the paper's absolute 5e-13 (Methods); the relative part takes over when the
+plus two floors: never below the float64 round-off of the forces (:func:`tolerance`), and
+an essentially zero-energy state (U/N <= ``u_floor``: 1e-20 for particles only, 1e-30
+with springs) counts as relaxed. ``atol`` is the paper's absolute 5e-13 (Methods); the relative part takes over when the
 forces themselves are tiny (kappa_m = 1e-7 networks at small strain carry spring forces
 ~1e-11, which an absolute 5e-13 does not resolve). ``max_force`` is reported too.
 
@@ -67,7 +69,8 @@ class RelaxParams(NamedTuple):
     newton_rtol: float = 1e-3
     newton_max: int = 20
     solver: str = "auto"
-    u_floor: float = 1e-30
+    u_floor: float = 1e-20  # per particle, particles only (no springs)
+    u_floor_springs: float = 1e-30  # per particle, with springs
     newton_max_step: float = 0.05
 
 
@@ -155,12 +158,18 @@ def _relax_core(state: State, nl, p: RelaxParams):
     def overflow_(nl_):
         return nl_.overflow if use_nl else jnp.asarray(False)
 
+    # Zero-energy rule: a Hertz packing below jamming relaxes towards zero overlap only as a
+    # power law (the contact stiffness ~ overlap^(1/2) vanishes), so it is accepted once
+    # U/N <= u_floor (overlaps ~1e-8 <D>, pressure ~1e-12). With springs the floor is far
+    # lower: spring networks at small strain legitimately store ~kappa_m * strain^2.
+    u_floor = p.u_floor if state.springs.shape[-2] == 0 else p.u_floor_springs
+
     def scale_tol(R, nl_):
         """(f_s, tolerance); an (essentially) zero-energy state counts as relaxed."""
         pr = pairs_(nl_)
         fs, ks = force_scale(state, pr, R)
         tol = tolerance(p, fs, ks, R)
-        zero = energy(state, pr, positions=R) <= p.u_floor * n
+        zero = energy(state, pr, positions=R) <= u_floor * n
         return fs, jnp.where(zero, jnp.inf, tol)
 
     R0 = state.positions
@@ -181,7 +190,7 @@ def _relax_core(state: State, nl, p: RelaxParams):
         def outer_cond(cc):
             fire, nl_, it, rb, cn = cc
             mf, _ = mean_max(fire.force)
-            live = energy(state, pairs_(nl_), positions=fire.position) > p.u_floor * n
+            live = energy(state, pairs_(nl_), positions=fire.position) > u_floor * n
             return (mf * cn > target) & (it < p.max_iter) & ~overflow_(nl_) & live
 
         def outer_body(cc):
