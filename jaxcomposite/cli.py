@@ -187,20 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _enable_compile_cache() -> None:
-    """Persistent XLA cache (``JAXCOMPOSITE_CACHE``, default ~/.cache/jaxcomposite/xla):
-    the first run of a command compiles, later runs of the same sizes start at once."""
-    import jax
-
-    path = os.environ.get("JAXCOMPOSITE_CACHE",
-                          os.path.join(os.path.expanduser("~"), ".cache", "jaxcomposite", "xla"))
-    if path.lower() in ("", "0", "off", "none"):
-        return
-    try:
-        os.makedirs(path, exist_ok=True)
-        jax.config.update("jax_compilation_cache_dir", path)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    except Exception:  # pragma: no cover - a read-only home only loses the cache
-        pass
+    """Opt-in persistent XLA cache: ``JAXCOMPOSITE_CACHE=DIR`` (handled at import of the
+    package). Off by default: jax 0.9.2's CPU cache writer segfaulted once here."""
 
 
 def main(argv=None) -> int:
