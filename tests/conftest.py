@@ -167,3 +167,18 @@ from jaxcomposite import energy as _en  # noqa: E402
 energy_j = jax.jit(_en.energy)
 forces_j = jax.jit(_en.forces)
 affine_energy_j = jax.jit(rs.affine_energy)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_code():
+    """Drop JAX's compiled executables after every test module.
+
+    One pytest process compiles hundreds of distinct XLA CPU executables; kept alive they
+    exhaust the process's memory mappings (vm.max_map_count = 65530) and XLA segfaulted
+    late in the full suite. Clearing the jit caches between modules releases them.
+    """
+    yield
+    import gc
+
+    jax.clear_caches()
+    gc.collect()
