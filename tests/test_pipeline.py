@@ -2,7 +2,6 @@
 writes a state file (root = cured state, plus hard_sphere / uncured / diagnostics);
 the same seed gives the identical state; kappa_m = 0 gives no springs."""
 
-import time
 
 import h5py
 import numpy as np
@@ -40,14 +39,19 @@ TINY = PrepareSpec(dim=2, n=40, phi_eq=0.80, phi=0.805, seed=3, kappa_m=1e-5, hs
     (dict(seed=-1), "seed"),
     (dict(hs_sweeps=0), "hs_sweeps"),
 ])
-def test_validate_rejects_before_any_work(change, key):
+def test_validate_rejects_before_any_work(change, key, monkeypatch):
     spec = TINY._replace(**change)
-    t = time.perf_counter()
+    import jaxcomposite.prepare.pipeline as pipe
+
+    def no_work(*a, **k):
+        raise AssertionError("work started before validation")
+
+    monkeypatch.setattr(pipe, "hard_sphere_liquid", no_work)
+    monkeypatch.setattr(pipe.pr, "compress", no_work)
     with pytest.raises(ValueError, match=rf"^{key}\b"):
         validate(spec)
     with pytest.raises(ValueError, match=rf"^{key}\b"):
         prepare(spec)  # prepare validates first: fails at once, no Monte Carlo
-    assert time.perf_counter() - t < 1.0
 
 
 def test_validate_accepts_and_returns_spec():

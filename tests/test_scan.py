@@ -114,11 +114,17 @@ def test_scan_writes_result_contract(reference):
         io.load_state(g["states"]["step_0"])
 
 
-def test_resume_writes_nothing_new(reference):
+def test_resume_writes_nothing_new(reference, monkeypatch):
     before = _sha(reference)
-    t = time.perf_counter()
+
+    def no_curves(*a, **k):
+        raise AssertionError("a finished curve was recomputed on resume")
+
+    import jaxcomposite.scan as scan_mod
+
+    monkeypatch.setattr(scan_mod.pr, "shear_curve", no_curves)
+    monkeypatch.setattr(scan_mod.bt, "shear_curves", no_curves)
     run_scan(SPEC, reference, batched=False)
-    assert time.perf_counter() - t < 20  # no curve recomputed (only the file is opened)
     assert _sha(reference) == before
     assert len(io.finished_runs(reference)) == N_RUNS
 
