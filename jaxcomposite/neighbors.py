@@ -16,6 +16,15 @@ guarantees exactness (:func:`is_stale`). This covers an affine tilt or compressi
 the cell, which leaves fractional coordinates unchanged (a pitfall of jax-md's lists),
 and is checked at every iteration of a minimisation, so avalanches cannot tunnel
 through unlisted neighbours.
+
+Two builds give the same list: an O(N^2) distance scan in row blocks, and an O(N) cell
+list in the fractional coordinates of the reduced cell (:mod:`jaxcomposite._celllist`,
+exact for any tilt). :func:`allocate` picks the cell list for N >= :data:`CELL_LIST_MIN_N`
+when every axis of the reduced cell holds at least 3 bins of width D_max + skin, the scan
+otherwise; the choice and the bin grid travel with the list (the shape of
+``NeighborList.bins``), so :func:`update` and :func:`jaxcomposite.relax.relax` rebuild it the
+same way. A full bin or a grid made invalid by compression/shear sets ``overflow`` like a
+full pair list, and :func:`grow` re-plans on the host.
 """
 
 from __future__ import annotations
@@ -26,9 +35,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _celllist
 from .energy import Pairs, periodic_displacement
 
 Array = jnp.ndarray
+
+#: allocate uses the cell-list build from this many particles on (bench_pairs crossover)
+CELL_LIST_MIN_N = 512
 
 
 class NeighborList(NamedTuple):
@@ -38,7 +51,9 @@ class NeighborList(NamedTuple):
     ref_frac: ``(N, d)`` fractional coordinates at build; ref_cell: ``(d, d)``;
     n_pairs: number of valid pairs found at the last build (may exceed P: overflow);
     overflow: bool, True if the last build needed more than P slots.
-    skin: scalar skin width (length units of <D>).
+    skin: scalar skin width (length units of <D>);
+    bins: ``(*nbins, M)`` particle indices per bin at the last cell-list build (N on
+    empty slots), or shape ``(0,)`` for the O(N^2) build; its *shape* is the static grid.
     """
 
     pairs: Pairs
@@ -47,6 +62,7 @@ class NeighborList(NamedTuple):
     n_pairs: Array
     overflow: Array
     skin: Array
+    bins: Array
 
 
 def all_pairs(n: int) -> Pairs:
@@ -61,12 +77,21 @@ def _frac(positions, cell):
 
 
 def rebuild(positions: Array, cell: Array, diameters: Array, skin, capacity: int,
-            block: int = 2048) -> NeighborList:
-    """Build a pair list with fixed ``capacity`` (jittable; O(N^2) distance test).
+            block: int = 2048, grid: tuple | None = None) -> NeighborList:
+    """Build a pair list with fixed ``capacity`` (jittable; ``capacity``, ``grid`` static).
 
-    Rows are processed in blocks of ``block`` to bound memory at O(N * block).
+    ``grid=None``: O(N^2) distance test, rows in blocks of ``block`` (memory O(N block)).
+    ``grid=(nbins, bin_capacity)`` (from :func:`jaxcomposite._celllist.plan`): O(N) cell
+    list; same pairs in the same order.
     """
     n, d = positions.shape
+    if grid is not None:
+        nbins, mcap = grid
+        idx, valid, count, over, table = _celllist.build(
+            positions, cell, diameters, skin, capacity, tuple(nbins), int(mcap))
+        skin = jnp.asarray(skin, positions.dtype)
+        return NeighborList(Pairs(idx, valid), _frac(positions, cell), cell, count, over,
+                            skin, table)
     disp = periodic_displacement(cell)
     skin = jnp.asarray(skin, positions.dtype)
     idx_all = jnp.arange(n)
@@ -82,7 +107,23 @@ def rebuild(positions: Array, cell: Array, diameters: Array, skin, capacity: int
     ii, jj = jnp.nonzero(mask, size=capacity, fill_value=0)
     valid = jnp.arange(capacity) < count
     pairs = Pairs(jnp.stack([ii, jj], axis=1), valid)
-    return NeighborList(pairs, _frac(positions, cell), cell, count, count > capacity, skin)
+    return NeighborList(pairs, _frac(positions, cell), cell, count, count > capacity, skin,
+                        jnp.zeros((0,), jnp.int32))
+
+
+def grid_of(nl: NeighborList) -> tuple | None:
+    """The static build choice of ``nl``: ``(nbins, bin_capacity)`` or None (O(N^2))."""
+    sh = nl.bins.shape
+    if len(sh) == 1:
+        return None
+    return tuple(int(x) for x in sh[:-1]), int(sh[-1])
+
+
+def rebuild_like(nl: NeighborList, positions: Array, cell: Array,
+                 diameters: Array) -> NeighborList:
+    """Rebuild with the capacity, skin and build (grid) of ``nl``; jittable."""
+    return rebuild(positions, cell, diameters, nl.skin, nl.pairs.idx.shape[0],
+                   grid=grid_of(nl))
 
 
 def is_stale(nl: NeighborList, positions: Array, cell: Array, d_max) -> Array:
@@ -99,30 +140,51 @@ def is_stale(nl: NeighborList, positions: Array, cell: Array, d_max) -> Array:
 def update(nl: NeighborList, positions: Array, cell: Array, diameters: Array) -> NeighborList:
     """Rebuild in place (same capacity) if stale; jittable. Check ``overflow`` after."""
     d_max = jnp.max(diameters)
-    cap = nl.pairs.idx.shape[0]
     return jax.lax.cond(
         is_stale(nl, positions, cell, d_max),
-        lambda: rebuild(positions, cell, diameters, nl.skin, cap),
+        lambda: rebuild_like(nl, positions, cell, diameters),
         lambda: nl,
     )
 
 
+def plan_grid(positions, cell, diameters, skin: float = 0.3, slack: float = 1.5,
+              method: str = "auto") -> tuple | None:
+    """Host-side build choice: a cell-list grid ``(nbins, bin_capacity)`` or None (O(N^2)).
+
+    method: ``"auto"`` (cell list for N >= :data:`CELL_LIST_MIN_N` if >= 3 bins per axis),
+    ``"cells"`` (cell list whenever >= 3 bins per axis), ``"dense"`` (always O(N^2)).
+    """
+    if method not in ("auto", "cells", "dense"):
+        raise ValueError(f"method: must be 'auto', 'cells' or 'dense', got {method!r}")
+    n = np.shape(positions)[0]
+    if method == "dense" or (method == "auto" and n < CELL_LIST_MIN_N):
+        return None
+    return _celllist.plan(positions, cell, diameters, skin, slack)
+
+
 def allocate(positions, cell, diameters, skin: float = 0.3, slack: float = 1.5,
-             min_capacity: int = 64) -> NeighborList:
-    """Host-side allocation: count pairs now, set capacity = slack * count."""
+             min_capacity: int = 64, method: str = "auto") -> NeighborList:
+    """Host-side allocation: plan the build (:func:`plan_grid`), count pairs now, set
+    capacity = slack * count. Bad arguments raise ValueError naming them."""
     if not skin > 0:
         raise ValueError(f"skin: must be > 0, got {skin}")
     if not slack >= 1:
         raise ValueError(f"slack: must be >= 1, got {slack}")
+    grid = plan_grid(positions, cell, diameters, skin, slack, method)
     # jitted (capacity static): eager rebuild dispatches lax.map op by op and took seconds
-    probe = _rebuild_jit(positions, cell, diameters, skin, 1)
+    probe = _rebuild_jit(positions, cell, diameters, skin, 1, grid=grid)
     cap = max(min_capacity, int(np.ceil(int(probe.n_pairs) * slack)))
-    return _rebuild_jit(positions, cell, diameters, skin, cap)
+    return _rebuild_jit(positions, cell, diameters, skin, cap, grid=grid)
 
 
-_rebuild_jit = jax.jit(rebuild, static_argnames=("capacity", "block"))
+_rebuild_jit = jax.jit(rebuild, static_argnames=("capacity", "block", "grid"))
 
 
 def grow(nl: NeighborList, positions, cell, diameters, slack: float = 1.5) -> NeighborList:
-    """Host-side reallocation after an overflow."""
-    return allocate(positions, cell, diameters, float(nl.skin), slack)
+    """Host-side reallocation after an overflow (pairs or bins): re-plans the build with
+    the same choice of method as ``nl`` (cell list or O(N^2))."""
+    method = "dense" if grid_of(nl) is None else "cells"
+    n = np.shape(positions)[0]
+    if method == "dense" and n >= CELL_LIST_MIN_N:
+        method = "auto"  # e.g. a cell that has grown enough for >= 3 bins again
+    return allocate(positions, cell, diameters, float(nl.skin), slack, method=method)

@@ -144,7 +144,7 @@ def _relax_core(state: State, nl, p: RelaxParams):
         stale = nb.is_stale(nl_, R, state.cell, d_max)
         nl_ = jax.lax.cond(
             stale,
-            lambda: nb.rebuild(R, state.cell, state.diameters, nl_.skin, nl_.pairs.idx.shape[0]),
+            lambda: nb.rebuild_like(nl_, R, state.cell, state.diameters),
             lambda: nl_,
         )
         # keep the carry's dtype (int64 under x64): an int32 here made lax.cond/while_loop
