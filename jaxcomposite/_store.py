@@ -1,5 +1,8 @@
 """Crash-safe container behind the result store (see :mod:`jaxcomposite.io`).
 
+(File provenance and attribute values: :mod:`._provenance`; the schema of one run
+group: :mod:`._runschema`.)
+
 A result file ``R.h5`` is never modified in place. Its companion directory ``R.h5.parts/``
 holds one small HDF5 *part file* per finished run plus a lock file:
 
@@ -26,29 +29,15 @@ by the kernel when the process dies, SIGKILL included); readers take no lock.
 from __future__ import annotations
 
 import contextlib
-import datetime
 import fcntl
-import functools
-import hashlib
-import json
 import os
-import platform
 import re
 import shutil
-import socket
 import uuid
-import warnings
-from importlib.metadata import PackageNotFoundError, version
 
 import h5py
-import numpy as np
 
 RUNS = "runs"
-FORMAT = "jaxcomposite.results/1"
-CURVES = ("strain", "tau", "pressure", "G", "z_nr", "n_rattlers", "energy", "U_na2",
-          "mean_force")
-RUN_ATTRS = ("kappa_m", "phi", "phi_eq", "seed", "dim", "n", "direction")
-PACKAGES = ("jaxcomposite", "jax", "jaxlib", "jax_md", "numpy", "h5py")
 _KEY_RE = re.compile(r"[A-Za-z0-9_+=,-][A-Za-z0-9_.+=,-]*")
 _TMP_RE = re.compile(r"\.(?:part|merge|new)-(\d+)-")
 
@@ -284,239 +273,3 @@ def snapshot(path, visit) -> dict:
             newer = visit(f)
         out = {**out, **newer}
     return out
-
-
-# ------------------------------------------------------------- values and provenance
-
-
-def attr_value(name, v):
-    """Python/numpy value -> something h5py stores as an attribute (dict -> JSON)."""
-    if isinstance(v, dict):
-        return json.dumps(v, sort_keys=True, default=_json_default)
-    if isinstance(v, (str, bytes, bool, int, float, np.generic)):
-        return v
-    a = np.asarray(v)
-    if a.dtype.kind not in "biuf":
-        raise TypeError(f"attribute {name!r}: unsupported value {v!r}")
-    return a
-
-
-def pyval(v):
-    """h5py attribute -> plain Python (str, int, float, bool) where 0-d."""
-    if isinstance(v, bytes):
-        return v.decode()
-    if isinstance(v, np.generic) or (isinstance(v, np.ndarray) and v.ndim == 0):
-        return v.item()
-    return v
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (set, frozenset)):
-        return sorted(o)
-    if isinstance(o, os.PathLike):
-        return os.fspath(o)
-    raise TypeError(f"spec: value {o!r} of type {type(o).__name__} is not JSON-serialisable")
-
-
-def spec_json(spec: dict) -> str:
-    """Canonical JSON of a scan spec (sorted keys, no whitespace)."""
-    return json.dumps(spec, sort_keys=True, separators=(",", ":"), default=_json_default)
-
-
-def spec_hash(spec: dict) -> str:
-    """sha256 hex digest of :func:`spec_json`."""
-    return hashlib.sha256(spec_json(spec).encode()).hexdigest()
-
-
-@functools.lru_cache(maxsize=1)
-def _versions() -> tuple:
-    out = []
-    for p in PACKAGES:
-        try:
-            out.append((p, version(p)))
-        except PackageNotFoundError:
-            out.append((p, "not installed"))
-    return tuple(out)
-
-
-def package_versions() -> dict[str, str]:
-    return dict(_versions())
-
-
-def now_utc() -> str:
-    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
-
-
-def provenance(spec: dict) -> dict:
-    """Root attributes of a new result file."""
-    v = package_versions()
-    return {"format": FORMAT, "dtype": "float64", "spec": spec_json(spec),
-            "spec_hash": spec_hash(spec), "created": now_utc(),
-            "host": socket.gethostname(), "python": platform.python_version(),
-            "versions": json.dumps(v, sort_keys=True),
-            **{f"version_{p}": s for p, s in v.items()}}
-
-
-class SpecMismatchError(ValueError):
-    """The result file exists and was made from a different scan spec."""
-
-
-def check_root(path: str, spec, writing: bool) -> dict:
-    """Root attrs of an existing result file, checked against ``spec`` (None: any)."""
-    with h5py.File(path, "r") as f:
-        root = {k: pyval(v) for k, v in f.attrs.items()}
-    if "spec_hash" not in root:
-        if writing:
-            raise ValueError(f"{path!r} is not a jaxcomposite results file "
-                             "(no 'spec_hash' attribute); refusing to write to it")
-        root.setdefault("spec", "null")
-    elif spec is not None and spec_hash(spec) != root["spec_hash"]:
-        old, new = json.loads(root["spec"]), json.loads(spec_json(spec))
-        diff = sorted(k for k in {*old, *new} if old.get(k) != new.get(k)) if (
-            isinstance(old, dict) and isinstance(new, dict)) else "?"
-        raise SpecMismatchError(
-            f"results file {path!r} was written for a different spec (stored "
-            f"hash {root['spec_hash'][:12]}, given {spec_hash(spec)[:12]}; differing "
-            f"keys: {diff}); refusing to mix or overwrite. Use another file name.")
-    now, old = package_versions(), json.loads(root.get("versions", "{}"))
-    if writing and old and old != now:
-        warnings.warn(f"results file {path!r}: resuming with package versions {now} "
-                      f"(file created with {old}); each run records its own", stacklevel=3)
-    return root
-
-
-# -------------------------------------------------------------------- run validation
-
-
-def _is_num(x) -> bool:
-    return np.ndim(x) == 0 and np.asarray(x).dtype.kind in "biuf"
-
-
-def check_run_attrs(attrs: dict) -> dict:
-    """Required run attributes present and sane; returns h5py-ready values."""
-    if not isinstance(attrs, dict):
-        raise TypeError(f"attrs: expected a dict, got {type(attrs).__name__}")
-    missing = [k for k in RUN_ATTRS if k not in attrs]
-    if missing:
-        raise ValueError(f"attrs: missing required run attribute(s) {missing} "
-                         f"(required: {', '.join(RUN_ATTRS)})")
-    out = {k: attr_value(k, v) for k, v in attrs.items()}
-    for k in ("kappa_m", "phi", "phi_eq"):
-        x = out[k]
-        if not (_is_num(x) and np.isfinite(x) and float(x) >= 0):
-            raise ValueError(f"attrs: {k} must be a finite number >= 0, got {x!r}")
-        out[k] = float(x)
-    for k, lo in (("seed", None), ("dim", 2), ("n", 2)):
-        x = out[k]
-        if not _is_num(x) or not np.isfinite(x) or float(x) != int(x):
-            raise ValueError(f"attrs: {k} must be an integer, got {x!r}")
-        out[k] = int(x)
-    if out["dim"] not in (2, 3):
-        raise ValueError(f"attrs: dim must be 2 or 3, got {out['dim']}")
-    if out["n"] < 2:
-        raise ValueError(f"attrs: n must be >= 2, got {out['n']}")
-    dirn = out["direction"]
-    if not _is_num(dirn) or float(dirn) not in (1.0, -1.0):
-        raise ValueError(f"attrs: direction must be +1 or -1, got {dirn!r}")
-    out["direction"] = int(dirn)
-    return out
-
-
-def check_states(states, attrs: dict, length: int) -> list:
-    """``[(step, State)]`` with integer ``0 <= step < length`` and the run's (n, dim)."""
-    from ._state import State
-
-    out = []
-    for step, st in states:
-        if not isinstance(st, State):
-            raise TypeError(f"states: expected (step, State) pairs, got {type(st)}")
-        if not _is_num(step) or int(step) != step or not 0 <= step < length:
-            raise ValueError(f"states: step {step!r} outside [0, {length}) of the curves")
-        if st.dim != attrs["dim"] or st.n != attrs["n"]:
-            raise ValueError(f"states: state at step {step} has (n, dim) = "
-                             f"({st.n}, {st.dim}), attrs say ({attrs['n']}, {attrs['dim']})")
-        out.append((int(step), st))
-    return out
-
-
-def check_curves(curves: dict) -> dict[str, np.ndarray]:
-    """All required curves present, 1-D, numeric, equal length; floats as float64."""
-    if not isinstance(curves, dict):
-        raise TypeError(f"curves: expected a dict, got {type(curves).__name__}")
-    missing = [k for k in CURVES if k not in curves]
-    if missing:
-        raise ValueError(f"curves: missing required curve(s) {missing} "
-                         f"(required: {', '.join(CURVES)})")
-    out, lengths = {}, {}
-    for k, v in curves.items():
-        a = np.asarray(v)
-        if a.ndim != 1 or a.dtype.kind not in "biuf":
-            raise ValueError(f"curves: {k!r} must be a 1-D numeric array, got shape "
-                             f"{a.shape} dtype {a.dtype}")
-        out[k] = a.astype(np.int64 if a.dtype.kind in "iu" else
-                          np.float64 if a.dtype.kind == "f" else bool)
-        lengths[k] = a.shape[0]
-    if len(set(lengths.values())) != 1 or lengths["strain"] == 0:
-        raise ValueError(f"curves: need equal, non-zero lengths, got {lengths}")
-    return out
-
-
-# ------------------------------------------------------------------ group helpers
-
-
-def write_tree(g, tree: dict):
-    for k, v in tree.items():
-        if isinstance(v, dict):
-            write_tree(g.create_group(k), v)
-        elif isinstance(v, (str, bytes)):
-            g.create_dataset(k, data=v)
-        else:
-            a = np.asarray(v)
-            if a.dtype.kind not in "biuf":
-                raise TypeError(f"extra: {k!r} has unsupported value of dtype {a.dtype}")
-            g.create_dataset(k, data=a.astype(np.float64) if a.dtype.kind == "f" else a)
-
-
-def read_tree(g) -> dict:
-    out = {}
-    for k, v in g.items():
-        if isinstance(v, h5py.Group):
-            out[k] = read_tree(v)
-        elif h5py.check_string_dtype(v.dtype):
-            out[k] = v.asstr()[()]
-        else:
-            out[k] = v[()]
-    return out
-
-
-def is_run(g) -> bool:
-    return all(g.get(n, getclass=True) is h5py.Dataset for n in CURVES)
-
-
-def walk(g, only_runs_group=False):
-    """Yield (key, group) of every run group at or below ``g`` (not inside a run's
-    ``states``/``extra``). Key: path below ``/runs/``, else the absolute HDF5 path."""
-    stack = [g.get("/" + RUNS)] if only_runs_group else [g]
-    if not isinstance(stack[0], h5py.Group):
-        return
-    while stack:
-        grp = stack.pop()
-        run = is_run(grp)
-        if run:
-            name = grp.name
-            pre = "/" + RUNS + "/"
-            yield (name[len(pre):] if name.startswith(pre) else name), grp
-        for k in grp:
-            if not (run and (k in ("states", "extra") or k in CURVES)) and grp.get(
-                    k, getclass=True) is h5py.Group:
-                stack.append(grp[k])
-
-
-def curves(g) -> dict:
-    n = g["strain"].shape[0] if g["strain"].ndim == 1 else None
-    return {k: v[()] for k, v in g.items()
-            if isinstance(v, h5py.Dataset) and v.ndim == 1 and v.shape[0] == n}

@@ -50,154 +50,25 @@ Example::
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import socket
-import warnings
 from typing import NamedTuple
 
 import h5py
-import numpy as np
 
+from . import _provenance as _prov
+from . import _runschema as _runs
 from . import _store
-from ._state import State, make_state
-from ._store import CURVES, RUN_ATTRS, SpecMismatchError, spec_hash, spec_json  # noqa: F401
-
-STATE_REQUIRED = ("positions", "diameters", "cell")
-STATE_DATASETS = STATE_REQUIRED + ("springs", "rest_lengths", "spring_weights")
-
-
-class StateFileError(KeyError, ValueError):
-    """A state group breaks the contract (missing/inconsistent dataset or attribute)."""
-
-    def __str__(self):
-        return str(self.args[0])
-
-
-@contextlib.contextmanager
-def _root(group_or_path, mode):
-    if isinstance(group_or_path, h5py.Group):
-        yield group_or_path
-    else:
-        with h5py.File(os.fspath(group_or_path), mode) as f:
-            yield f
-
-
-# ----------------------------------------------------------------------------- states
-
-
-def write_state(group_or_path, state: State, **attrs) -> None:
-    """Write ``state`` into an h5py group, or at the root of file ``group_or_path``.
-
-    A path is opened in append mode: other content is kept, state datasets already there
-    are replaced. ``attrs`` are extra group attributes (``kappa_m``/``dim`` are reserved).
-    Shapes are checked and values must be finite (what is written loads back).
-
-    >>> write_state("s.h5", s, phi=0.84)          # doctest: +SKIP
-    """
-    bad = {"kappa_m", "dim"} & set(attrs)
-    if bad:
-        raise ValueError(f"write_state: attribute(s) {sorted(bad)} are set from the state")
-    arr = {k: np.asarray(getattr(state, k)) for k in STATE_DATASETS}
-    pos, sp = arr["positions"], arr["springs"]
-    n, d = pos.shape if pos.ndim == 2 else (0, 0)
-    m = sp.shape[0] if sp.ndim == 2 and sp.shape[1] == 2 else -1
-    want = {"positions": (n, d), "diameters": (n,), "cell": (d, d), "springs": (m, 2),
-            "rest_lengths": (m,), "spring_weights": (m,)}
-    if d not in (2, 3) or m < 0 or any(arr[k].shape != w for k, w in want.items()):
-        raise ValueError("write_state: expected one (unbatched) State with consistent "
-                         f"shapes, got { {k: v.shape for k, v in arr.items()} }")
-    for k, v in arr.items():
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"write_state: {k} contains NaN or infinite values")
-    s = {k: v.astype(np.int64 if k == "springs" else np.float64) for k, v in arr.items()}
-    kappa = float(state.kappa_m) if m else 0.0
-    with _root(group_or_path, "a") as g:
-        for name in STATE_DATASETS:
-            if name in g:
-                del g[name]
-        for k in STATE_DATASETS:
-            if k in STATE_REQUIRED or m and (k != "spring_weights" or np.any(s[k] != 1.0)):
-                g.create_dataset(k, data=s[k])
-        g.attrs["kappa_m"] = kappa
-        g.attrs["dim"] = d
-        for k, v in attrs.items():
-            g.attrs[k] = _store.attr_value(k, v)
-
-
-def load_state(group_or_path, path_in_file: str = "/") -> State:
-    """Read a state group (contract: module docstring) into a validated :class:`State`.
-
-    Args:
-      group_or_path: an h5py Group/File, or a file path.
-      path_in_file: group inside it; ``"/"`` is the given group itself / the file root.
-
-    Raises:
-      StateFileError (a KeyError and ValueError): missing or inconsistent data, naming
-      the file, the group and the dataset; ValueError/TypeError from :func:`make_state`
-      (bad shapes, values), prefixed with the file and group.
-
-    >>> s = load_state("prepared.h5")                                # doctest: +SKIP
-    >>> s0 = load_state("results.h5", "runs/k0.1/s1/+/states/step_0")  # doctest: +SKIP
-    """
-    with _root(group_or_path, "r") as root:
-        fname = root.file.filename
-        if path_in_file in ("/", "", ".") and isinstance(group_or_path, h5py.Group):
-            g = root
-        elif path_in_file not in root or not isinstance(root[path_in_file], h5py.Group):
-            raise StateFileError(f"state file {fname!r}: no group {path_in_file!r}")
-        else:
-            g = root[path_in_file]
-        where = f"state file {fname!r} group {g.name!r}"
-
-        def need(name, why="required: positions, diameters, cell"):
-            if name not in g:
-                raise StateFileError(f"{where}: missing dataset {name!r} ({why})")
-            if not isinstance(g[name], h5py.Dataset):
-                raise StateFileError(f"{where}: {name!r} is not a dataset")
-            return g[name][()]
-
-        pos, dia, cell = (need(n) for n in STATE_REQUIRED)
-        sp = need("springs") if "springs" in g else None
-        if sp is not None and np.size(sp) == 0:
-            sp = None
-        rl = w = None
-        if sp is not None:
-            rl = need("rest_lengths", "required with 'springs'")
-            w = need("spring_weights") if "spring_weights" in g else None
-        else:
-            for name in ("rest_lengths", "spring_weights"):
-                if name in g and np.size(g[name]) > 0:
-                    raise StateFileError(f"{where}: dataset {name!r} given without 'springs'")
-        a = g.attrs
-        d = np.shape(pos)[-1] if np.ndim(pos) == 2 and np.shape(pos)[-1] in (2, 3) else None
-        if "dim" in a and d is not None and int(np.ravel(a["dim"])[0]) != d:
-            raise StateFileError(
-                f"{where}: attribute dim = {_store.pyval(a['dim'])} but positions has shape "
-                f"{np.shape(pos)} (d = {d})")
-        if "kappa_m" in a:
-            km = np.ravel(a["kappa_m"])
-            if km.size != 1 or km.dtype.kind not in "biuf":
-                raise StateFileError(f"{where}: attribute kappa_m must be a number")
-            kappa = float(km[0])
-        elif sp is not None:
-            raise StateFileError(f"{where}: missing attribute 'kappa_m' (required with springs)")
-        else:
-            kappa = 0.0
-        if sp is None and kappa > 0:
-            warnings.warn(f"{where}: kappa_m = {kappa} but no springs; it has no effect",
-                          stacklevel=2)
-        try:
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                s = make_state(pos, dia, cell, sp, rl, kappa, w)
-        except (ValueError, TypeError) as e:
-            raise type(e)(f"{where}: {e}") from e
-        for c in caught:
-            warnings.warn(f"{where}: {c.message}", c.category, stacklevel=2)
-        return s
-
+from ._provenance import SpecMismatchError, spec_hash, spec_json  # noqa: F401
+from ._runschema import CURVES, RUN_ATTRS  # noqa: F401
+from ._statefile import (  # noqa: F401  (re-exported: the public state-file API)
+    STATE_DATASETS,
+    STATE_REQUIRED,
+    StateFileError,
+    load_state,
+    write_state,
+)
 
 # ---------------------------------------------------------------------- result files
 
@@ -246,8 +117,8 @@ class ResultStore:
                 if not os.path.exists(self.path):
                     if spec is None:
                         raise ValueError(f"spec: required to create results file {self.path!r}")
-                    _store.create_main(self.path, _store.provenance(spec))
-            root = _store.check_root(self.path, spec, writing=mode != "r")
+                    _store.create_main(self.path, _prov.provenance(spec))
+            root = _prov.check_root(self.path, spec, writing=mode != "r")
             self.attrs = root
             self.spec = json.loads(root["spec"])
             if mode != "r":
@@ -271,7 +142,7 @@ class ResultStore:
             self.consolidate()
 
     def _check_part(self, pf):
-        if _store.pyval(pf.attrs.get("spec_hash", "")) != self.attrs["spec_hash"]:
+        if _prov.pyval(pf.attrs.get("spec_hash", "")) != self.attrs["spec_hash"]:
             raise SpecMismatchError(f"part file {pf.filename!r} belongs to another spec")
 
     def consolidate(self) -> int:
@@ -295,14 +166,14 @@ class ResultStore:
         if self._lock is None:
             raise ValueError(f"results file {self.path!r}: store is read-only or closed")
         key = _store.check_key(run_key)
-        a = _store.check_run_attrs(attrs)
-        c = _store.check_curves(curves)
-        sts = _store.check_states(states, a, len(c["strain"]))
+        a = _runs.check_run_attrs(attrs)
+        c = _runs.check_curves(curves)
+        sts = _runs.check_states(states, a, len(c["strain"]))
         if key in self._done:
             raise ValueError(f"run {key!r} is already finished in {self.path!r}; "
                              "not overwriting (skip it on resume: finished_runs)")
-        a = {"written_utc": _store.now_utc(), "host": socket.gethostname(),
-             "versions": json.dumps(_store.package_versions(), sort_keys=True), **a}
+        a = {"written_utc": _prov.now_utc(), "host": socket.gethostname(),
+             "versions": json.dumps(_prov.package_versions(), sort_keys=True), **a}
 
         def fill(g):
             for k, v in a.items():
@@ -316,9 +187,9 @@ class ResultStore:
                     name, j = f"step_{step}_{j}", j + 1
                 write_state(sg.create_group(name), st, step=step)
             if extra:
-                _store.write_tree(g.create_group("extra"), extra)
+                _runs.write_tree(g.create_group("extra"), extra)
 
-        root = {"format": _store.FORMAT, "spec_hash": self.attrs["spec_hash"], "key": key}
+        root = {"format": _prov.FORMAT, "spec_hash": self.attrs["spec_hash"], "key": key}
         part = _store.write_part(self.path, key, root, fill)
         self._done.add(key)
         self._pending += os.path.getsize(part)
@@ -350,12 +221,12 @@ class ResultStore:
 def _record(key, g) -> RunRecord:
     states = []
     if isinstance(g.get("states"), h5py.Group):
-        for name, sg in g["states"].items():
-            states.append((int(_store.pyval(sg.attrs["step"])), load_state(sg)))
+        for sg in g["states"].values():
+            states.append((int(_prov.pyval(sg.attrs["step"])), load_state(sg)))
     states.sort(key=lambda t: t[0])
-    extra = _store.read_tree(g["extra"]) if isinstance(g.get("extra"), h5py.Group) else {}
-    attrs = {k: _store.pyval(v) for k, v in g.attrs.items()}
-    return RunRecord(key, attrs, _store.curves(g), states, extra)
+    extra = _runs.read_tree(g["extra"]) if isinstance(g.get("extra"), h5py.Group) else {}
+    attrs = {k: _prov.pyval(v) for k, v in g.attrs.items()}
+    return RunRecord(key, attrs, _runs.curves(g), states, extra)
 
 
 def open_results(path, spec: dict | None = None, mode: str = "a", **kw) -> ResultStore:
@@ -390,7 +261,7 @@ def finished_runs(path) -> set[str]:
     if not os.path.exists(path):
         return set()
     return set(_store.snapshot(path, lambda f: dict.fromkeys(
-        k for k, _ in _store.walk(f, only_runs_group=True))))
+        k for k, _ in _runs.walk(f, only_runs_group=True))))
 
 
 def iter_runs(path):
@@ -401,8 +272,8 @@ def iter_runs(path):
     ``curves`` holds every 1-D dataset of the group with the length of ``strain``.
     """
     def visit(f):
-        return {k: ({a: _store.pyval(v) for a, v in g.attrs.items()}, _store.curves(g))
-                for k, g in _store.walk(f)}
+        return {k: ({a: _prov.pyval(v) for a, v in g.attrs.items()}, _runs.curves(g))
+                for k, g in _runs.walk(f)}
 
     got = _store.snapshot(path, visit)
     for k in sorted(got):
@@ -415,7 +286,7 @@ def read_run(path, key: str) -> RunRecord:
 
     def visit(f):
         g = f.get(where)
-        return {key: _record(key, g)} if isinstance(g, h5py.Group) and _store.is_run(g) else {}
+        return {key: _record(key, g)} if isinstance(g, h5py.Group) and _runs.is_run(g) else {}
 
     got = _store.snapshot(path, visit)
     if key not in got:
