@@ -18,7 +18,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import neighbors as nb
 from ._state import State
 from .cell import deform, simple_shear
-from .protocols import CURVE_KEYS, EXTRA_KEYS, Context, _split, log_schedule
+from .protocols import CURVE_KEYS, EXTRA_KEYS, Context, _split
+from .schedule import Refine, log_schedule, walk
 from .relax import relax_core
 from .response import response
 
@@ -107,30 +108,34 @@ def batch_neighbors(states: State, skin: float = 0.3, slack: float = 1.5):
 
 
 def shear_curves(states: State, strains=None, direction: int = 1, ctx: Context = Context(),
-                 dgamma_max: float = 2e-3, progress: bool = False, save_at=()):
+                 dgamma_max: float = 2e-3, progress: bool = False, save_at=(),
+                 refine: Refine = Refine()):
     """Vmapped quasi-static simple shear of a batch.
 
     Same schedule and semantics as :func:`jaxcomposite.protocols.shear_curve`; the batch
-    advances in lock-step (each while-loop runs until its slowest member is done).
+    advances in lock-step (each while-loop runs until its slowest member is done), and
+    with ``refine.depth > 0`` an interval is halved when G or z_nr jumps in *any* member,
+    so all members share one refined schedule.
     Returns (dict of (B, L) curves, final batched state); with ``save_at`` (schedule
-    indices) also the list [(index, batched State)] as a third element.
+    indices) also the list [(row index, batched State)] as a third element.
     """
     save_at = set(int(i) for i in save_at)
-    saved = []
     if direction not in (1, -1):
         raise ValueError(f"direction: must be +1 or -1, got {direction}")
     strains = log_schedule() if strains is None else np.asarray(strains, np.float64)
+    if strains.ndim != 1 or np.any(np.diff(strains) <= 0) or strains[0] < 0:
+        raise ValueError("strains: must be a 1-D strictly increasing schedule >= 0")
+    refine = refine.check()
     B, n, d = states.positions.shape
     use_nl = n > ctx.dense_max
     nl = batch_neighbors(states, ctx.skin) if use_nl else None
-    rows, done = [], 0.0
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(strains), desc=f"shear x{B}", leave=False)
 
-    def advance(states, nl, F):
+    def step(states, nl, F):
         for _ in range(8):
             if use_nl:
                 new, nl2, info = _vstep_nl(states, nl, F, ctx.params)
@@ -142,30 +147,38 @@ def shear_curves(states: State, strains=None, direction: int = 1, ctx: Context =
             nl = batch_neighbors(states, ctx.skin, slack=2.0)
         raise RuntimeError("neighbour lists kept overflowing")
 
-    for k_pt, g in enumerate(strains):
+    def advance(carrier, g_from, g_to):
+        states_, nl_, _ = carrier
         ok = np.ones(B, bool)
         iters = np.zeros(B, np.int64)
-        incs = _split(g - done, dgamma_max) if g > done else [0.0]
-        for inc in incs:
-            states, nl, info = advance(states, nl, simple_shear(direction * inc, d))
+        for inc in (_split(g_to - g_from, dgamma_max) if g_to > g_from else [0.0]):
+            states_, nl_, info = step(states_, nl_, simple_shear(direction * inc, d))
             ok &= np.asarray(info.converged)
             iters += np.asarray(info.iterations)
-        done = max(done, g)
-        r = _vmeasure(states, nl, ctx.method)
-        rows.append(dict(
+        return states_, nl_, (ok, iters)
+
+    def measure(carrier, g):
+        states_, nl_, (ok, iters) = carrier
+        r = _vmeasure(states_, nl_, ctx.method)
+        return dict(
             strain=np.full(B, direction * g), tau=r.tau, pressure=r.pressure, G=r.G,
             z_nr=r.z_nr, n_rattlers=r.n_rattlers, energy=r.energy, U_na2=r.U_na2,
             mean_force=r.mean_force, max_force=r.max_force, solve_residual=r.solve.residual,
             converged=ok, iterations=iters, newton_steps=np.zeros(B, np.int64),
-            n_contacts=r.n_contacts, born=r.born))
-        if k_pt in save_at:
-            saved.append((k_pt, states))
-        if bar is not None:
+            n_contacts=r.n_contacts, born=r.born)
+
+    sched = set(float(g) for g in strains)
+
+    def on_point(g, row):
+        if bar is not None and g in sched:
             bar.update(1)
+
+    rows, at = walk(strains, (states, nl, None), advance, measure, refine, on_point)
     if bar is not None:
         bar.close()
+    final = at[len(strains) - 1][1][0]
     curves = {k: np.stack([np.asarray(row[k]) for row in rows], axis=1)
               for k in CURVE_KEYS + EXTRA_KEYS}
     if save_at:
-        return curves, states, saved
-    return curves, states
+        return curves, final, [(at[k][0], at[k][1][0]) for k in sorted(save_at) if k in at]
+    return curves, final

@@ -30,6 +30,7 @@ from ._state import State
 from .cell import deform, packing_fraction, pure_shear as pure_shear_F, simple_shear
 from .relax import RelaxParams, relax_core
 from .response import response
+from .schedule import Refine, log_schedule, walk
 
 CURVE_KEYS = ("strain", "tau", "pressure", "G", "z_nr", "n_rattlers", "energy", "U_na2",
               "mean_force")
@@ -196,13 +197,6 @@ def cyclic_training(state: State, amplitude: float, cycles: int, ctx: Context = 
     return state, nl, {"stroboscopic_rms": np.asarray(disp), "converged": np.asarray(conv)}
 
 
-def log_schedule(g_min: float = 1e-6, g_max: float = 0.3, n: int = 60) -> np.ndarray:
-    """Default measurement strains: 0 then ``n`` log-spaced points in [g_min, g_max]."""
-    if not 0 < g_min < g_max:
-        raise ValueError(f"g_min, g_max: need 0 < g_min < g_max, got {g_min}, {g_max}")
-    return np.concatenate([[0.0], np.geomspace(g_min, g_max, n)])
-
-
 def record(r, info, strain) -> dict:
     """One row of the result curves from a Response and a RelaxInfo."""
     return {
@@ -218,7 +212,8 @@ def record(r, info, strain) -> dict:
 
 
 def shear_curve(state: State, strains=None, direction: int = 1, ctx: Context = Context(),
-                dgamma_max: float = 2e-3, save_at=(), nl=None, progress: bool = False):
+                dgamma_max: float = 2e-3, save_at=(), nl=None, progress: bool = False,
+                refine: Refine = Refine()):
     """Quasi-static simple shear of ``state`` along ``strains`` (accumulated |Gamma|).
 
     Args:
@@ -226,43 +221,53 @@ def shear_curve(state: State, strains=None, direction: int = 1, ctx: Context = C
         increments between points are split into steps of at most ``dgamma_max``.
       direction: +1 (R, +x) or -1 (L, -x).
       save_at: schedule indices at which to keep the state.
+      refine: :class:`jaxcomposite.schedule.Refine`; with ``depth > 0`` intervals across
+        which G or z_nr jump are halved (the curves then hold the inserted points too).
     Returns:
-      (curves dict of 1-D arrays: CURVE_KEYS + EXTRA_KEYS, [(index, State)], final state).
-      The strain curve is the signed accumulated strain direction * Gamma.
+      (curves dict of 1-D arrays: CURVE_KEYS + EXTRA_KEYS, [(row index, State)], final
+      state). The strain curve is the signed accumulated strain direction * Gamma.
     """
     if direction not in (1, -1):
         raise ValueError(f"direction: must be +1 or -1, got {direction}")
     strains = log_schedule() if strains is None else np.asarray(strains, np.float64)
     if strains.ndim != 1 or np.any(np.diff(strains) <= 0) or strains[0] < 0:
         raise ValueError("strains: must be a 1-D strictly increasing schedule >= 0")
+    refine = refine.check()
     d = state.positions.shape[-1]
     nl = init_pairs(state, ctx) if nl is None else nl
-    rows, saved, done = [], [], 0.0
     bar = _progress(len(strains), "shear", progress)
     save_at = set(int(i) for i in save_at)
-    for k, g in enumerate(strains):
-        info = None
+
+    def advance(carrier, g_from, g_to):
+        st, nl_, _ = carrier
         iters = newton = 0
         ok = True
-        for inc in (_split(g - done, dgamma_max) if g > done else []):
-            state, nl, info = apply(state, nl, simple_shear(direction * inc, d), ctx)
+        incs = _split(g_to - g_from, dgamma_max) if g_to > g_from else [0.0]
+        for inc in incs:  # inc = 0: make sure the first point is relaxed
+            F = simple_shear(direction * inc, d) if inc else jnp.eye(d)
+            st, nl_, info = apply(st, nl_, F, ctx)
             iters += int(info.iterations)
             newton += int(info.newton_steps)
             ok &= bool(info.converged)
-        if info is None:  # first point without a strain step: make sure it is relaxed
-            state, nl, info = apply(state, nl, jnp.eye(d), ctx)
-            iters, newton, ok = int(info.iterations), int(info.newton_steps), bool(info.converged)
-        done = g
-        r = _measure(state, _pairs(state, nl), method=ctx.method, with_G=True)
+        return st, nl_, (info, ok, iters, newton)
+
+    def measure(carrier, g):
+        st, nl_, (info, ok, iters, newton) = carrier
+        r = _measure(st, _pairs(st, nl_), method=ctx.method, with_G=True)
         row = record(r, info, direction * g)
         row.update(converged=ok, iterations=iters, newton_steps=newton)
-        rows.append(row)
-        if k in save_at:
-            saved.append((k, state))
-        if bar is not None:
+        return row
+
+    def on_point(g, row):
+        if bar is not None and g in sched:
             bar.update(1)
             bar.set_postfix(strain=f"{g:.2e}", tau=f"{row['tau']:.2e}", z=f"{row['z_nr']:.2f}")
+
+    sched = set(float(g) for g in strains)
+    rows, at = walk(strains, (state, nl, None), advance, measure, refine, on_point)
     if bar is not None:
         bar.close()
+    saved = [(at[k][0], at[k][1][0]) for k in sorted(save_at) if k in at]
+    final = at[len(strains) - 1][1][0]
     curves = {k: np.asarray([row[k] for row in rows]) for k in CURVE_KEYS + EXTRA_KEYS}
-    return curves, saved, state
+    return curves, saved, final

@@ -16,6 +16,8 @@ Spec keys (types and ranges are checked before any work; unknown keys are errors
     train_cycles = 0        post_pure_shear = [0.0] directions = [1]
     strain_min = 1e-4       strain_max = 0.3        strain_points = 30
     dgamma_max = 2e-3       hs_sweeps = 2000        save_states = [0, -1]
+    refine_depth = 2        (halvings of a schedule interval across which G or z_nr jump,
+                             see :mod:`jaxcomposite.schedule`; 0 = the log schedule as is)
 """
 
 from __future__ import annotations
@@ -34,12 +36,13 @@ from . import protocols as pr
 from ._state import State
 from .prepare.cure import cure
 from .prepare.pipeline import PrepareSpec, prepare, validate
+from .schedule import Refine
 
 DEFAULTS = dict(
     dim=2, n=256, samples=4, seed=0, phi_eq=[0.80], phi=[0.84], kappa_m=[0.0, 1e-6],
     pure_shear=[0.0], pre_shear=[0.0], train_amplitude=[0.0], train_cycles=0,
     post_pure_shear=[0.0], directions=[1], strain_min=1e-4, strain_max=0.3,
-    strain_points=30, dgamma_max=2e-3, hs_sweeps=2000, save_states=[0, -1],
+    strain_points=30, dgamma_max=2e-3, hs_sweeps=2000, save_states=[0, -1], refine_depth=2,
 )
 
 #: The embedded default of ``jaxcomposite demo``: a small 2D stiffening scan (minutes on
@@ -50,7 +53,8 @@ DEMO_SPEC = dict(DEFAULTS, n=128, samples=2, kappa_m=[0.0, 1e-6, 1e-5], strain_p
 
 _LISTS = ("phi_eq", "phi", "kappa_m", "pure_shear", "pre_shear", "train_amplitude",
           "post_pure_shear", "directions", "save_states")
-_INTS = ("dim", "n", "samples", "seed", "train_cycles", "strain_points", "hs_sweeps")
+_INTS = ("dim", "n", "samples", "seed", "train_cycles", "strain_points", "hs_sweeps",
+         "refine_depth")
 _FLOATS = ("strain_min", "strain_max", "dgamma_max")
 
 
@@ -86,6 +90,8 @@ def check_spec(spec: dict) -> dict:
                          f"{s['strain_min']}, {s['strain_max']}")
     if s["strain_points"] < 2:
         raise ValueError(f"scan spec: strain_points must be >= 2, got {s['strain_points']}")
+    if not 0 <= s["refine_depth"] <= 8:
+        raise ValueError(f"scan spec: refine_depth must lie in [0, 8], got {s['refine_depth']}")
     if not 0 < s["dgamma_max"] <= 0.05:
         raise ValueError(f"scan spec: dgamma_max must lie in (0, 0.05], got {s['dgamma_max']}")
     for pe, ph, ps, gp, ta, pp in itertools.product(
@@ -160,6 +166,7 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
     """
     s = check_spec(spec)
     strains = pr.log_schedule(s["strain_min"], s["strain_max"], s["strain_points"])
+    refine = Refine(depth=s["refine_depth"])
     n_pts = len(strains)
     save = sorted({i % n_pts for i in s["save_states"]})
     cache = out + ".cache"
@@ -189,17 +196,18 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
                 for u in us:
                     state = _post(cure(packing, u[2]), ps, ctx)
                     c, sv, _ = pr.shear_curve(state, strains, d, ctx, dgamma_max=s["dgamma_max"],
-                                              save_at=save, progress=progress)
+                                              save_at=save, progress=progress, refine=refine)
                     results.append((c, sv))
             else:
                 base = _post(cure(packing, 1.0), ps, ctx, kappas=kms)
                 cb, _, svb = bt.shear_curves(base, strains, d, ctx, dgamma_max=s["dgamma_max"],
-                                             progress=progress, save_at=save or [0])
+                                             progress=progress, save_at=save or [0],
+                                             refine=refine)
                 results = []
                 for i in range(len(us)):
                     c = {k: v[i] for k, v in cb.items()}
                     sv = [(k, jax.tree_util.tree_map(lambda x, i=i: x[i], st))
-                          for k, st in svb if k in save]
+                          for k, st in svb] if save else []
                     results.append((c, sv))
             for (pkey_, ps_, km, d_, key), (curves, saved) in zip(us, results):
                 attrs = dict(kappa_m=km, phi=ps_.phi, phi_eq=ps_.phi_eq, seed=ps_.seed,
