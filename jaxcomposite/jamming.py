@@ -44,6 +44,42 @@ def _jammed(state, nl, ctx, p_tol):
     return (float(r.pressure) > p_tol) and (float(r.z_nr) >= z_iso - 1e-9), r
 
 
+def _march(state, nl, x, dx, x_max, advance, jammed, hist, key, label):
+    """Coarse quasi-static march x -> x + dx (``advance(state, nl, x)``) while x < x_max.
+
+    Appends ``label(x)`` (the control value reached) to ``hist[key]`` and the pressure and
+    z_nr of every step to ``hist``. Returns (last unjammed state, its nl, its x, first
+    jammed state or None if x_max was reached unjammed).
+    """
+    while x < x_max:
+        new, nl2, _ = advance(state, nl, x)
+        jam, r = jammed(new, nl2)
+        hist[key].append(label(x))
+        hist["pressure"].append(float(r.pressure))
+        hist["z_nr"].append(float(r.z_nr))
+        if jam:
+            return state, nl, x, new
+        state, nl, x = new, nl2, x + dx
+    return state, nl, x, None
+
+
+def _bisect(lo, hi, jammed_state, trial, jammed, n_bisect):
+    """Halve the bracket [lo (unjammed), hi (jammed)] ``n_bisect`` times.
+
+    ``trial(mid)`` deforms the last unjammed state to the control value ``mid`` (the
+    coordinates of lo/hi are the caller's). Returns (lo, hi, first jammed state seen at hi).
+    """
+    for _ in range(n_bisect):
+        mid = 0.5 * (lo + hi)
+        state, nl, _ = trial(mid)
+        jam, _ = jammed(state, nl)
+        if jam:
+            hi, jammed_state = mid, state
+        else:
+            lo = mid
+    return lo, hi, jammed_state
+
+
 def shear_jamming_strain(state: State, direction: int = 1, ctx: pr.Context = pr.Context(),
                          dgamma: float = 2e-3, gamma_max: float = 1.0, n_bisect: int = 10,
                          p_tol: float = 1e-10) -> JammingPoint:
@@ -62,30 +98,24 @@ def shear_jamming_strain(state: State, direction: int = 1, ctx: pr.Context = pr.
     nl = pr.init_pairs(state, ctx)
     state, nl, _ = pr.apply(state, nl, jnp.eye(d), ctx)
     hist = {"strain": [], "pressure": [], "z_nr": []}
-    jam, r = _jammed(state, nl, ctx, p_tol)
-    if jam:
+
+    def jammed(s, nl_):
+        return _jammed(s, nl_, ctx, p_tol)
+
+    if jammed(state, nl)[0]:
         return JammingPoint(0.0, (0.0, 0.0), state, hist)
-    g = 0.0
-    while g < gamma_max:
-        new, nl2, _ = pr.apply(state, nl, simple_shear(direction * dgamma, d), ctx)
-        jam, r = _jammed(new, nl2, ctx, p_tol)
-        hist["strain"].append(direction * (g + dgamma))
-        hist["pressure"].append(float(r.pressure))
-        hist["z_nr"].append(float(r.z_nr))
-        if jam:
-            break
-        state, nl, g = new, nl2, g + dgamma
-    else:
+
+    def shear_by(s, nl_, g):
+        return pr.apply(s, nl_, simple_shear(direction * g, d), ctx)
+
+    state, nl, g, new = _march(state, nl, 0.0, dgamma, gamma_max,
+                               lambda s, nl_, _: shear_by(s, nl_, dgamma), jammed, hist,
+                               "strain", lambda g_: direction * (g_ + dgamma))
+    if new is None:
         return JammingPoint(float("nan"), (g, float("nan")), None, _arr(hist))
-    lo, hi, jammed_state = 0.0, dgamma, new  # offsets from the last unjammed state
-    for _ in range(n_bisect):
-        mid = 0.5 * (lo + hi)
-        trial, nlt, _ = pr.apply(state, nl, simple_shear(direction * mid, d), ctx)
-        jam, _ = _jammed(trial, nlt, ctx, p_tol)
-        if jam:
-            hi, jammed_state = mid, trial
-        else:
-            lo = mid
+    # bracket in offsets from the last unjammed state
+    lo, hi, jammed_state = _bisect(0.0, dgamma, new, lambda m: shear_by(state, nl, m), jammed,
+                                   n_bisect)
     return JammingPoint(direction * (g + 0.5 * (lo + hi)), (g + lo, g + hi), jammed_state,
                         _arr(hist))
 
@@ -101,34 +131,24 @@ def jamming_density(state: State, ctx: pr.Context = pr.Context(), dphi: float = 
     state, nl, _ = pr.apply(state, nl, jnp.eye(d), ctx)
     phi = float(packing_fraction(state.diameters, state.cell))
     hist = {"phi": [], "pressure": [], "z_nr": []}
-    jam, _ = _jammed(state, nl, ctx, p_tol)
-    if jam:
+
+    def jammed(s, nl_):
+        return _jammed(s, nl_, ctx, p_tol)
+
+    if jammed(state, nl)[0]:
         return JammingPoint(phi, (phi, phi), state, hist)
 
     def to(s, nl_, target):
         cur = float(packing_fraction(s.diameters, s.cell))
         return pr.apply(s, nl_, (cur / target) ** (1.0 / d) * jnp.eye(d), ctx)
 
-    while phi < phi_max:
-        new, nl2, _ = to(state, nl, phi + dphi)
-        jam, r = _jammed(new, nl2, ctx, p_tol)
-        hist["phi"].append(phi + dphi)
-        hist["pressure"].append(float(r.pressure))
-        hist["z_nr"].append(float(r.z_nr))
-        if jam:
-            break
-        state, nl, phi = new, nl2, phi + dphi
-    else:
+    state, nl, phi, new = _march(state, nl, phi, dphi, phi_max,
+                                 lambda s, nl_, x: to(s, nl_, x + dphi), jammed, hist,
+                                 "phi", lambda x: x + dphi)
+    if new is None:
         return JammingPoint(float("nan"), (phi, float("nan")), None, _arr(hist))
-    lo, hi, jammed_state = phi, phi + dphi, new
-    for _ in range(n_bisect):
-        mid = 0.5 * (lo + hi)
-        trial, nlt, _ = to(state, nl, mid)
-        jam, _ = _jammed(trial, nlt, ctx, p_tol)
-        if jam:
-            hi, jammed_state = mid, trial
-        else:
-            lo = mid
+    lo, hi, jammed_state = _bisect(phi, phi + dphi, new, lambda m: to(state, nl, m), jammed,
+                                   n_bisect)
     return JammingPoint(0.5 * (lo + hi), (lo, hi), jammed_state, _arr(hist))
 
 
