@@ -74,13 +74,18 @@ def main():
     ap.add_argument("--phi", type=float, default=0.86)
     ap.add_argument("--hs-sweeps", type=int, default=20000)
     ap.add_argument("--points", type=int, default=40)
+    ap.add_argument("--strain-min", type=float, default=1e-5)
+    ap.add_argument("--strain-max", type=float, default=0.3)
+    ap.add_argument("--dgamma-max", type=float, default=2e-3)
+    ap.add_argument("--refine-depth", type=int, default=2)
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args()
     if a.quick:
         a.n, a.samples, a.hs_sweeps, a.points = 64, 2, 300, 12
     spec = dict(dim=2, n=a.n, samples=a.samples, phi_eq=[a.phi_eq], phi=[a.phi],
-                kappa_m=[0.0, 1e-7, 1e-6, 1e-5], strain_min=1e-5, strain_max=0.3,
-                strain_points=a.points, hs_sweeps=a.hs_sweeps, dgamma_max=2e-3)
+                kappa_m=[0.0, 1e-7, 1e-6, 1e-5], strain_min=a.strain_min,
+                strain_max=a.strain_max, strain_points=a.points, hs_sweeps=a.hs_sweeps,
+                dgamma_max=a.dgamma_max, refine_depth=a.refine_depth)
     tag = f"n{a.n}_s{a.samples}_phieq{a.phi_eq:g}_phi{a.phi:g}"
     out_dir = os.path.join(HERE, "results")
     work = os.path.join(out_dir, "work")

@@ -90,12 +90,29 @@ def cmd_scan(a) -> int:
         spec = load_spec(a.spec)
     except (ValueError, KeyError, TypeError, FileNotFoundError) as e:
         return _err(str(e))
+    from .scan import merge_parts, part_path
+
     out = a.out or os.path.splitext(a.spec)[0] + ".h5"
+    part = None
     try:
-        run_scan(spec, out, progress=True)
-    except ValueError as e:
+        if a.merge is not None:
+            if a.merge < 1:
+                return _err(f"--merge: must be a part count >= 1, got {a.merge}")
+            print(f"results: {merge_parts(out, a.merge)}")
+            return 0
+        if a.part is not None:
+            i, _, n = a.part.partition("/")
+            if not (i.isdigit() and n.isdigit() and int(i) < int(n)):
+                return _err(f"--part: must be I/N with 0 <= I < N, got {a.part!r}")
+            part = (int(i), int(n))
+        if a.distributed:
+            import jax
+
+            jax.distributed.initialize()  # coordinator etc. from the environment
+        run_scan(spec, out, progress=True, part=part)
+    except (ValueError, FileNotFoundError) as e:
         return _err(str(e))
-    print(f"results: {out}")
+    print(f"results: {part_path(out, part)}")
     return 0
 
 
@@ -173,6 +190,12 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scan", help="batched scan from a TOML spec")
     s.add_argument("spec", metavar="SPEC.toml")
     s.add_argument("--out", default=None, metavar="RESULTS.h5")
+    s.add_argument("--part", default=None, metavar="I/N",
+                   help="run share I of N of the packings into RESULTS.partIofN.h5")
+    s.add_argument("--distributed", action="store_true",
+                   help="jax.distributed.initialize() first; the part is this process's")
+    s.add_argument("--merge", type=int, default=None, metavar="N",
+                   help="merge the N part files into RESULTS.h5 and exit")
     s.set_defaults(fn=cmd_scan)
 
     pl = sub.add_parser("plot", help="figures from a results file")

@@ -157,14 +157,72 @@ def _post(state, ps, ctx, kappas=None):
     return state
 
 
+def _part(part):
+    """(index, count) of this process's share of the work (default: jax.distributed's)."""
+    if part is None:
+        part = (jax.process_index(), jax.process_count())
+    i, n = (int(x) for x in part)
+    if not (n >= 1 and 0 <= i < n):
+        raise ValueError(f"part: need 0 <= index < count, got {part}")
+    return i, n
+
+
+def part_path(out: str, part) -> str:
+    """Result file of one part: ``R.h5`` itself for a single part, else ``R.part{i}of{n}.h5``."""
+    i, n = _part(part)
+    if n == 1:
+        return out
+    root, ext = os.path.splitext(out)
+    return f"{root}.part{i}of{n}{ext or '.h5'}"
+
+
+def merge_parts(out: str, count: int) -> str:
+    """Merge the result files of ``count`` parts (:func:`part_path`) into ``out``.
+
+    The parts must hold the same spec (checked through the store's spec hash); runs
+    already in ``out`` are kept, so merging is idempotent and may be repeated while
+    parts are still running.
+    """
+    paths = [part_path(out, (i, count)) for i in range(count)]
+    missing = [p for p in paths if not os.path.exists(p)]
+    if missing:
+        raise FileNotFoundError(f"merge: part files not found: {missing}")
+    with io.open_results(paths[0], mode="r") as first:
+        spec = dict(first.spec)
+    with io.open_results(out, spec) as store:
+        done = store.finished_runs()
+        for p in paths:
+            with io.open_results(p, spec, mode="r") as src:
+                for key in sorted(src.finished_runs() - done):
+                    r = src.read_run(key)
+                    store.write_run(key, r.attrs, r.curves, states=r.states, extra=r.extra or None)
+    return out
+
+
+def _pad_to_devices(kms, ndev):
+    """kappa_m list padded (repeating the last value) to a multiple of the device count."""
+    return list(kms) + [kms[-1]] * ((-len(kms)) % ndev)
+
+
 def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.Context(),
-             batched: bool = True):
+             batched: bool = True, part=None, shard: bool = True):
     """Run (or resume) a scan, writing one result group per finished curve to ``out``.
 
     With ``batched`` the kappa_m > 0 curves of one packing and direction run as one
     vmapped batch (:mod:`jaxcomposite.batch`); kappa_m = 0 (no springs) runs alone.
+    With ``shard`` and several local devices the batch axis is split across them
+    (padded to a multiple of the device count; the padding is computed and dropped).
+
+    Several hosts (``part = (index, count)``, by default ``jax.process_index()`` /
+    ``jax.process_count()`` after ``jax.distributed.initialize()``): each process runs
+    the packings (preparations x seeds, in spec order) with ``index % count == index``
+    and writes its own file
+    :func:`part_path` (``R.part{i}of{n}.h5``); :func:`merge_parts` (or ``jaxcomposite
+    scan SPEC --merge N``) joins them. Every part resumes on its own.
     """
     s = check_spec(spec)
+    p_idx, p_cnt = _part(part)
+    out = part_path(out, (p_idx, p_cnt))
     strains = pr.log_schedule(s["strain_min"], s["strain_max"], s["strain_points"])
     refine = Refine(depth=s["refine_depth"])
     n_pts = len(strains)
@@ -172,6 +230,9 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
     cache = out + ".cache"
     os.makedirs(cache, exist_ok=True)
     todo = list(units(s))
+    packings = list(dict.fromkeys((u[0], u[1].seed) for u in todo))  # fixed order
+    mine = {pk for i, pk in enumerate(packings) if i % p_cnt == p_idx}
+    todo = [u for u in todo if (u[0], u[1].seed) in mine]
     with io.open_results(out, s) as store:
         done = store.finished_runs()
         remaining = [u for u in todo if u[4] not in done]
@@ -187,6 +248,7 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
         for u in remaining:  # one batch per (packing, direction): all its kappa_m > 0
             pkey, ps, km, d, key = u
             groups.setdefault((pkey, ps.seed, d, km == 0), []).append(u)
+        ndev = jax.local_device_count() if shard else 1
         for (pkey, seed, d, is_zero), us in groups.items():
             ps = us[0][1]
             packing = _cached_packing(cache, pkey, ps, progress)
@@ -199,7 +261,9 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
                                               save_at=save, progress=progress, refine=refine)
                     results.append((c, sv))
             else:
-                base = _post(cure(packing, 1.0), ps, ctx, kappas=kms)
+                base = _post(cure(packing, 1.0), ps, ctx, kappas=_pad_to_devices(kms, ndev))
+                if ndev > 1:
+                    base = bt.shard(base, jax.local_devices())
                 cb, _, svb = bt.shear_curves(base, strains, d, ctx, dgamma_max=s["dgamma_max"],
                                              progress=progress, save_at=save or [0],
                                              refine=refine)

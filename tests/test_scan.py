@@ -21,12 +21,13 @@ import pytest
 
 from jaxcomposite import io
 from jaxcomposite import protocols as pr
-from jaxcomposite.scan import DEFAULTS, check_spec, run_scan, units
+from jaxcomposite.scan import DEFAULTS, check_spec, merge_parts, part_path, run_scan, units
 
 # n = 40 is the smallest 2D size the hard-sphere stage accepts at phi_eq = 0.80 (box side
 # >= 4 D_max); same n as tests/test_pipeline.py so the MC compiles once per session.
 SPEC = dict(n=40, samples=2, phi_eq=[0.80], phi=[0.81], kappa_m=[0.0, 1e-5], strain_points=3,
-            hs_sweeps=50, strain_min=1e-4, strain_max=1e-2, dgamma_max=5e-3, directions=[1, -1])
+            hs_sweeps=50, strain_min=1e-4, strain_max=1e-2, dgamma_max=5e-3, directions=[1, -1],
+            refine_depth=0)  # fixed schedule: curves of equal length (tests/test_schedule.py)
 N_RUNS = 2 * 2 * 2
 
 
@@ -198,3 +199,31 @@ def test_batched_equals_unbatched(reference, tmp_path):
     ref = _curves(reference)
     k = [k for k in ca if "/k1e-05/R" in k and "/s0/" in k][0]
     np.testing.assert_allclose(ca[k]["tau"], ref[k]["tau"], rtol=1e-9, atol=1e-18)
+
+
+def test_parts_partition_packings_and_merge_to_the_single_run(reference, tmp_path):
+    """Two processes' shares (``part=(i, 2)``) cover every curve exactly once, keep each
+    packing (all its kappa_m and directions) in one part, and merge into the curves of
+    the single-process scan; merging twice adds nothing."""
+    out = str(tmp_path / "multi.h5")
+    for i in range(2):
+        p = part_path(out, (i, 2))
+        assert p.endswith(f".part{i}of2.h5")
+        _with_cache(reference, p)
+        run_scan(SPEC, out, batched=False, part=(i, 2))
+    keys = [set(_curves(part_path(out, (i, 2)))) for i in range(2)]
+    assert not keys[0] & keys[1] and len(keys[0]) == len(keys[1]) == N_RUNS // 2
+    seeds = [{k.split("/")[1] for k in ks} for ks in keys]
+    assert seeds[0] == {"s0"} and seeds[1] == {"s1"}  # one packing per part
+    merge_parts(out, 2)
+    merge_parts(out, 2)
+    got, ref = _curves(out), _curves(reference)
+    assert set(got) == set(ref)
+    for key in ref:
+        for name in io.CURVES:
+            np.testing.assert_allclose(got[key][name], ref[key][name], rtol=1e-10, atol=1e-18,
+                                       err_msg=f"{key}/{name}")
+    with pytest.raises(ValueError, match="part"):
+        run_scan(SPEC, out, part=(2, 2))
+    with pytest.raises(FileNotFoundError, match="part"):
+        merge_parts(str(tmp_path / "none.h5"), 2)
