@@ -29,41 +29,101 @@ from jaxcomposite.plots import plot_results_file  # noqa: E402
 from jaxcomposite.scan import run_scan  # noqa: E402
 
 
+def _jammed_at_rest(c, dim):
+    """kappa_m = 0 curve: jammed at Gamma = 0 (p > 0 and z_nr at the isostatic count)."""
+    return bool(c["pressure"][0] > 1e-12 and c["z_nr"][0] >= 2 * dim - 0.1)
+
+
 def summarise(path, dim):
+    """Per kappa_m: the paper's observables, per sample and as ensemble mean +- SE.
+
+    alpha_max: largest exponent over half-decade windows of G~(tau~) (per sample, and of
+    the ensemble-mean curve on a common log tau grid); alpha_high: fit over the last
+    decade of stress among points with z_nr >= z_iso (the jammed, kappa_m-independent
+    branch); Gamma_SJ (kappa_m = 0): first strain where z_nr reaches z_iso - 0.1;
+    U_na2 peak and the z_nr there; median G / (kappa_m U_na^2 / 2) below z_iso.
+    """
     by_k: dict = {}
     for key, attrs, c in io.iter_runs(path):
-        by_k.setdefault(float(attrs["kappa_m"]), []).append(c)
+        c = {k: np.asarray(v, float) for k, v in c.items()}
+        by_k.setdefault(float(attrs["kappa_m"]), []).append((int(attrs["seed"]), c))
+    jammed0 = {seed for seed, c in by_k.get(0.0, []) if _jammed_at_rest(c, dim)}
     rows = []
     for k in sorted(by_k):
-        alphas, t_iso, peaks, z_peak, ratio, unconv = [], [], [], [], [], 0
-        for c in by_k[k]:
-            tau = analysis.normalise(np.asarray(c["tau"]))
-            G = analysis.normalise(np.asarray(c["G"]))
-            z = np.asarray(c["z_nr"])
-            una = np.asarray(c["U_na2"])
-            unconv += int(np.sum(~np.asarray(c["converged"], bool))) if "converged" in c else 0
+        alphas, highs, t_iso, peaks, z_peak, ratio, gsj, unconv = [], [], [], [], [], [], [], 0
+        xs, ys = [], []
+        for seed, c in by_k[k]:
+            tau, G = analysis.normalise(c["tau"]), analysis.normalise(c["G"])
+            z, una = c["z_nr"], c["U_na2"]
+            unconv += int(np.sum(c["converged"] < 0.5)) if "converged" in c else 0
             ok = (tau > 0) & (G > 0)
-            try:
-                am = analysis.alpha_max(tau[ok], G[ok])
+            am = analysis.alpha_max(tau[ok], G[ok])
+            if np.isfinite(am.alpha):
                 alphas.append(am.alpha)
-            except Exception:
-                pass
+            jam = ok & (z >= 2 * dim)
+            if jam.sum() >= 3:
+                top = tau[jam].max()
+                f = analysis.power_law_fit(tau[jam], G[jam], top / 10, top)
+                if np.isfinite(f.slope) and f.n >= 3:
+                    highs.append(f.slope)
             t_iso.append(analysis.crossing_stress(tau, z, 2 * dim))
             i = int(np.nanargmax(una))
             peaks.append(float(una[i]))
             z_peak.append(float(z[i]))
+            if k == 0:
+                gsj.append(analysis.first_crossing(np.abs(c["strain"]), z, 2 * dim - 0.1))
             if k > 0:
                 below = ok & (z < 2 * dim) & (una > 0)
                 if below.any():
-                    pred = k * una[below] / 2
-                    ratio.append(float(np.median(np.asarray(c["G"])[below] / pred)))
-        am_mean, am_sem = analysis.mean_sem(np.asarray(alphas)) if alphas else (np.nan, np.nan)
-        rows.append(dict(kappa_m=k, samples=len(by_k[k]), alpha_max=am_mean, alpha_sem=am_sem,
-                         alphas=alphas, tau_iso=float(np.nanmean(t_iso)),
+                    ratio.append(float(np.median(c["G"][below] / (k * una[below] / 2))))
+            xs.append(tau[ok])
+            ys.append(G[ok])
+        ens = analysis.ensemble_mean(xs, ys, n_grid=60) if len(xs) >= 2 else None
+        ens_am = (analysis.alpha_max(ens.grid[np.isfinite(ens.mean)],
+                                     ens.mean[np.isfinite(ens.mean)]).alpha
+                  if ens is not None and np.isfinite(ens.mean).sum() >= 4 else np.nan)
+
+        def ms(v):
+            v = np.asarray(v, float)
+            v = v[np.isfinite(v)]
+            return analysis.mean_sem(v) if v.size else (np.nan, np.nan)
+
+        am_mean, am_sem = ms(alphas)
+        hi_mean, hi_sem = ms(highs)
+        g_mean, g_sem = ms(gsj)
+        rows.append(dict(kappa_m=k, samples=len(by_k[k]), jammed_at_rest=len(jammed0),
+                         alpha_max=am_mean, alpha_sem=am_sem, alphas=alphas,
+                         alpha_max_ensemble=float(ens_am),
+                         alpha_high=hi_mean, alpha_high_sem=hi_sem,
+                         gamma_sj=g_mean, gamma_sj_sem=g_sem,
+                         tau_iso=float(np.nanmean(t_iso)) if np.isfinite(t_iso).any() else np.nan,
                          U_na2_peak=float(np.mean(peaks)), z_at_peak=float(np.mean(z_peak)),
+                         z_at_peak_sem=ms(z_peak)[1],
                          G_over_kU2=float(np.mean(ratio)) if ratio else float("nan"),
+                         G_over_kU2_sem=ms(ratio)[1] if ratio else float("nan"),
                          unconverged_steps=unconv))
     return rows
+
+
+def table(rows, tag, wall):
+    f = "{:.2f} +- {:.2f}"
+    lines = [f"# Stiffening at reduced size ({tag}), wall {wall:.0f} s", "",
+             "Per kappa_m over samples (mean +- standard error). jammed@0 = kappa_m = 0 "
+             "samples already jammed at Gamma = 0 (p > 0, z_nr >= 2d - 0.1).", "",
+             "| kappa_m | samples | jammed@0 | alpha_max | alpha_max (ensemble curve) | "
+             "alpha high-stress branch | Gamma_SJ | tau~ at z_iso | U_na2 peak | z_nr at peak "
+             "| G/(kappa U_na2/2) below z_iso | unconverged steps |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['kappa_m']:g} | {r['samples']} | {r['jammed_at_rest']} | "
+            f"{f.format(r['alpha_max'], r['alpha_sem'])} | {r['alpha_max_ensemble']:.2f} | "
+            f"{f.format(r['alpha_high'], r['alpha_high_sem'])} | "
+            + (f"{r['gamma_sj']:.4f} +- {r['gamma_sj_sem']:.4f}" if r['kappa_m'] == 0 else "-")
+            + f" | {r['tau_iso']:.2e} | {r['U_na2_peak']:.3g} | "
+            f"{f.format(r['z_at_peak'], r['z_at_peak_sem'])} | "
+            f"{f.format(r['G_over_kU2'], r['G_over_kU2_sem'])} | {r['unconverged_steps']} |")
+    return "\n".join(lines)
 
 
 def main():
@@ -79,6 +139,8 @@ def main():
     ap.add_argument("--dgamma-max", type=float, default=2e-3)
     ap.add_argument("--refine-depth", type=int, default=2)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--summarise-only", action="store_true",
+                    help="re-analyse an existing results file, run nothing")
     a = ap.parse_args()
     if a.quick:
         a.n, a.samples, a.hs_sweeps, a.points = 64, 2, 300, 12
@@ -92,19 +154,15 @@ def main():
     os.makedirs(work, exist_ok=True)
     path = os.path.join(work, f"stiffening_{tag}.h5")
     t0 = time.perf_counter()
-    run_scan(spec, path, progress=True)
-    wall = time.perf_counter() - t0
+    jpath = os.path.join(out_dir, f"stiffening_{tag}.json")
+    if a.summarise_only:
+        wall = json.load(open(jpath))["wall_s"] if os.path.exists(jpath) else float("nan")
+    else:
+        run_scan(spec, path, progress=True)
+        wall = time.perf_counter() - t0
     rows = summarise(path, 2)
     figs = plot_results_file(path, os.path.join(out_dir, f"stiffening_{tag}"))
-    lines = [f"# Stiffening at reduced size ({tag}), wall {wall:.0f} s", "",
-             "| kappa_m | samples | alpha_max (mean +- SE) | tau~ at z_iso | U_na2 peak | "
-             "z_nr at peak | G/(kappa U_na2/2) below z_iso | unconverged steps |",
-             "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['kappa_m']:g} | {r['samples']} | {r['alpha_max']:.2f} +- "
-                     f"{r['alpha_sem']:.2f} | {r['tau_iso']:.2e} | {r['U_na2_peak']:.3g} | "
-                     f"{r['z_at_peak']:.2f} | {r['G_over_kU2']:.2f} | {r['unconverged_steps']} |")
-    md = "\n".join(lines)
+    md = table(rows, tag, wall)
     print(md)
     with open(os.path.join(out_dir, f"stiffening_{tag}.md"), "w") as f:
         f.write(md + "\n\nFigures: " + ", ".join(os.path.relpath(p, out_dir) for p in figs) + "\n")
