@@ -6,10 +6,10 @@ import subprocess
 import sys
 import textwrap
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import random_state, relaxed
 
 import jaxcomposite as jc
 from jaxcomposite import batch as bt
@@ -17,14 +17,8 @@ from jaxcomposite import protocols as pr
 
 
 def _packing(seed, n=40, phi=0.88):
-    rng = np.random.default_rng(seed)
-    D = rng.uniform(0.7, 1.3, n)
-    D /= D.mean()
-    L = np.sqrt(np.sum(np.pi * D**2 / 4) / phi)
-    s = jc.make_state(rng.uniform(0, L, (n, 2)), D, L * np.eye(2))
-    s, _, info = jc.relax(s)
-    assert bool(info.converged)
-    return s
+    """Relaxed random 2D packing (D uniform in [0.7, 1.3]), package-default tolerances."""
+    return relaxed(random_state(n, 2, phi, seed), jc.RelaxParams())
 
 
 @pytest.fixture(scope="module")
