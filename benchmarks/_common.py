@@ -33,8 +33,8 @@ import jax
 import numpy as np
 
 import jaxcomposite as jc
-from jaxcomposite import neighbors as nb
 from jaxcomposite import relax_module as rx
+from jaxcomposite.measure import pairs_for as _pairs_for
 from jaxcomposite.prepare.sizes import cell_for_phi, sample_diameters
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -59,11 +59,9 @@ def random_state(n: int, phi: float, seed: int = 0, dim: int = 2):
 
 
 def pairs_for(state, dense_max: int = 512, skin: float = 0.3):
-    """(pairs, nl): all pairs up to ``dense_max`` particles, a neighbour list above."""
-    if state.positions.shape[0] <= dense_max:
-        return nb.all_pairs(state.positions.shape[0]), None
-    nl = nb.allocate(state.positions, state.cell, state.diameters, skin=skin)
-    return nl.pairs, nl
+    """(pairs, nl): all pairs up to ``dense_max`` particles, a neighbour list above
+    (:func:`jaxcomposite.measure.pairs_for` with the benchmarks' threshold of 512)."""
+    return _pairs_for(state, dense_max, skin)
 
 
 def _save(path: Path, state):

@@ -1,16 +1,9 @@
 """HDF5 state-group contract (SPEC §6): :func:`write_state` and :func:`load_state`.
 
-A state is an HDF5 group (or a file root); any tool may write one with plain h5py::
-
-    positions      (N, d) f8   real-space centres, wrapped or not
-    diameters      (N,)   f8
-    cell           (d, d) f8   columns are the lattice vectors
-    springs        (M, 2) i8   optional (absent when M = 0)
-    rest_lengths   (M,)   f8   required iff springs
-    spring_weights (M,)   f8   optional, written only if not all ones
-    attrs: kappa_m (float; 0 when there are no springs), dim (int); extra attrs allowed
-
-Public names are re-exported by :mod:`jaxcomposite.io` (and the package root).
+The contract (datasets ``positions`` (N, d), ``diameters`` (N,), ``cell`` (d, d), optional
+``springs`` (M, 2) with ``rest_lengths`` (M,) and ``spring_weights`` (M,); attributes
+``kappa_m``, ``dim``) is written out in the docstring of :mod:`jaxcomposite.io`, which
+re-exports these names (as does the package root).
 """
 
 from __future__ import annotations
@@ -85,7 +78,7 @@ def write_state(group_or_path, state: State, **attrs) -> None:
 
 
 def load_state(group_or_path, path_in_file: str = "/") -> State:
-    """Read a state group (contract: module docstring) into a validated :class:`State`.
+    """Read a state group (contract: :mod:`jaxcomposite.io`) into a validated :class:`State`.
 
     Args:
       group_or_path: an h5py Group/File, or a file path.
