@@ -33,6 +33,7 @@ Run: python benchmarks/bench_relax.py [--quick]
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import jax
@@ -52,7 +53,7 @@ TOLS = [("1e-10", 1e-10), ("1e-12", 1e-12), ("5e-13", 5e-13), ("rel", None)]
 # ----------------------------------------------------------------------------- plain FIRE
 def make_plain_fire(max_iter: int):
     @jax.jit
-    def run(state, nl, thresholds):
+    def run(state, nl, thresholds, cap=max_iter):
         use_nl = nl is not None
         n = state.positions.shape[0]
 
@@ -75,7 +76,7 @@ def make_plain_fire(max_iter: int):
 
         def cond(c):
             st, nl_, it, first, mf, stale_ovf = c
-            return (mf > tmin) & (it < max_iter) & ~stale_ovf
+            return (mf > tmin) & (it < cap) & ~stale_ovf
 
         def body(c):
             st, nl_, it, first, mf, ovf = c
@@ -140,6 +141,11 @@ def cases(n: int, which):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="N = 256, two cases, 1e4 iteration cap")
+    ap.add_argument("--sizes", type=int, nargs="*", default=None)
+    ap.add_argument("--max-iter", type=int, default=None, help="iteration cap (all methods)")
+    ap.add_argument("--fire-wall-cap", type=float, default=600.0,
+                    help="plain FIRE: cap its iterations so one run takes <= this many s "
+                         "(estimated from a 2000-iteration probe)")
     args = ap.parse_args()
     if args.quick:
         sizes, max_iter = [256], 10_000
@@ -147,6 +153,9 @@ def main():
     else:
         sizes, max_iter = [256, 1024], 200_000
         which = ["jam0-random", "jam0-shear", "k1e-7-shear", "k1e-5-shear"]
+    sizes = args.sizes or sizes
+    max_iter = args.max_iter or max_iter
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
 
     plain = make_plain_fire(max_iter)
     pkg = {"normfire": make_pkg(False, max_iter), "default": make_pkg(True, max_iter)}
@@ -177,8 +186,13 @@ def main():
                           f"conv {bool(info.converged)} mean_F {float(info.mean_force):.3g}")
             tol_rel = res[("default", "rel")]["tol_value"]
             thr = jnp.asarray([1e-10, 1e-12, 5e-13, tol_rel])
+            # probe: seconds per plain-FIRE iteration -> iteration cap for the wall budget
             t0 = time.perf_counter()
-            it, first, mf, ovf = C.block(plain(s0, nl, thr))
+            C.block(plain(s0, nl, jnp.zeros(4), 2000))
+            t_it = (time.perf_counter() - t0) / 2000
+            cap = int(min(max_iter, args.fire_wall_cap / t_it))
+            t0 = time.perf_counter()
+            it, first, mf, ovf = C.block(plain(s0, nl, thr, cap))
             tw = time.perf_counter() - t0
             it = int(it)
             first = np.asarray(first)
@@ -189,8 +203,8 @@ def main():
                     case=name, n=n, method="fire", tol=label, tol_value=float(thr[j]),
                     evals=ev, iters=ev - 1, newton=0, wall=tw * (ev - 1) / max(it, 1),
                     wall_note="est", conv=bool(ok), mean_F=float(mf) if not ok else None,
-                    overflow=bool(ovf))
-            C.log(f"  fire     iters {it} ({tw:.2f} s) first crossings {first.tolist()} "
+                    overflow=bool(ovf), cap=cap)
+            C.log(f"  fire     iters {it} (cap {cap}, {tw:.2f} s) first crossings {first.tolist()} "
                   f"final mean_F {float(mf):.3g}")
             for meth in ("fire", "normfire", "default"):
                 for label, _ in TOLS:
@@ -202,7 +216,7 @@ def main():
                 normfire_evals=res[("normfire", "5e-13")]["evals"],
                 normfire_conv=res[("normfire", "5e-13")]["conv"],
                 default_evals=d5["evals"], default_conv=d5["conv"],
-                ratio=ratio, fire_wall=f5["wall"], default_wall=d5["wall"],
+                ratio=ratio, fire_wall=f5["wall"], default_wall=d5["wall"], fire_cap=cap,
                 target_met=bool(d5["conv"] and ratio <= 0.1),
                 ratio_is_bound=not f5["conv"]))
             C.log(f"  elapsed {time.perf_counter() - t_start:.0f} s")
@@ -212,13 +226,22 @@ def main():
           "wall time to reach mean |F| <= tol. `fire` = plain jax-md FIRE (dt_max 1.0), wall "
           "time estimated from its single run to the tightest tolerance; `normfire` = package "
           "FIRE without Newton; `default` = package default (Newton-first + FIRE). "
-          "`rel` = package criterion min(5e-13, 1e-9 f_s). conv = NO: hit the cap.", "",
+          "`rel` = package criterion min(5e-13, 1e-9 f_s). conv = NO: hit the cap. "
+          f"Package methods are capped at {max_iter} iterations; plain FIRE at `fire cap` "
+          f"(min of that and --fire-wall-cap {args.fire_wall_cap:g} s / its measured time "
+          "per iteration).", "",
+          f"Command: `nice -n 10 python benchmarks/bench_relax.py"
+          f"{' --quick' if args.quick else ''}"
+          f"{' --sizes ' + ' '.join(map(str, sizes)) if args.sizes else ''}`; machine: "
+          f"{C.environment()['cpus']} shared CPU cores with other jobs running (load average "
+          f"at start {load}), {C.environment()['date']}.", "",
           "## Summary at 5e-13 (target: default <= 1/10 of plain FIRE's evaluations)", "",
           C.md_table(summary, [("case", "case"), ("n", "N"), ("fire_evals", "fire evals"),
                                ("fire_conv", "fire conv"), ("normfire_evals", "normfire evals"),
                                ("normfire_conv", "normfire conv"),
                                ("default_evals", "default evals"),
                                ("default_conv", "default conv"), ("ratio", "default/fire"),
+                               ("fire_cap", "fire cap"),
                                ("fire_wall", "fire s (est)"), ("default_wall", "default s"),
                                ("target_met", "target met")]),
           "", "default/fire is an upper bound where plain FIRE did not converge (it would "
@@ -228,8 +251,8 @@ def main():
                             ("newton", "Newton steps"), ("wall", "wall s"), ("conv", "conv"),
                             ("mean_F", "final mean F (if not conv / pkg)")])]
     if not args.quick:
-        md += ["", "Skipped: 3D, and N > 1024 (plain FIRE at the 2e5 cap would exceed the "
-               "15-minute budget)."]
+        md += ["", "Skipped: 3D, and N > 1024 (plain FIRE at the iteration cap would exceed "
+               "the time budget)."]
     C.write_results("relax", {"rows": rows, "summary": summary, "max_iter": max_iter},
                     "\n".join(md), args.quick)
 

@@ -18,20 +18,31 @@ skin-0.3 neighbour list above), warm wall time (compile excluded, min of repeats
                  (``jaxcomposite.response.athermal_relation(strain='linear')``); the packings
                  here are jammed (stressed), so the pre-stress term matters.
 
-Reference: CG at rtol 1e-14 restarted from its own solution (iterative refinement: each
-restart recomputes the true residual) until the residual stops decreasing; for N <= 1024 it
-is checked against the dense solve. Error = |G - G_ref| / |G_ref|.
+Reference (``benchmarks/_reference_G.py``, independent of the package's linear-response
+code: closed-form bond Hessians in numpy, no autodiff): H, Xi and the Born term assembled
+from the analytic K_b of the Hertz and spring terms, in the package's convention (bonds
+touching a rattler carry no stiffness, rattler degrees of freedom and the translations of
+the rest removed), solved by scipy's sparse LU (``splu``) with one particle pinned; for
+N <= 1024 also by a dense numpy eigen-decomposition (pseudo-inverse without the d
+translations), reported as ``pinv - sparse`` together with the condition number of H on
+its non-zero-mode subspace. Error = |G - G_ref| / |G_ref|, G_ref = the sparse solve.
 
 States (2D, paper's size distribution): random positions at phi = 0.86 relaxed with Hertz
 (jammed, kappa_m = 0), and that packing cured with kappa_m = 1e-7 and 1e-5 (springs at rest,
 so it stays relaxed).
 
-Run: python benchmarks/bench_response.py [--quick]
+Skips (stated in the results): dense above N = 1024; jax-md's athermal_moduli and the
+finite differences above ``--jaxmd-max`` / ``--fd-max`` particles (default 4096: its
+unpreconditioned CG and the re-relaxations take tens of minutes there on 2 shared cores);
+jax-md's looser cg_tol = 1e-6 at N >= 4096 (time; it is also less accurate).
+
+Run: nice -n 10 python benchmarks/bench_response.py [--quick] [--sizes N ...]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import jax
@@ -39,55 +50,28 @@ import jax.numpy as jnp
 import numpy as np
 
 import _common as C
+import _reference_G as REF
 import jaxcomposite as jc
-from jaxcomposite import hessian as hs
-from jaxcomposite import linsolve
 from jaxcomposite import relax_module as rx
 from jaxcomposite import response_module as rs
-from jaxcomposite.cell import volume
 from jaxcomposite.energy import energy
 
 resp = jax.jit(rs.response, static_argnames=("method", "with_G"))
+SKIPPED: set[str] = set()
 
 
-@jax.jit
-def _ref_step(state, pairs, x0, rtol):
-    n, d = state.positions.shape
-    b = hs.bonds(state, pairs)
+def reference_G(state, pairs):
+    """G_ref by the independent sparse direct solve; (G_ref, info dict)."""
     from jaxcomposite.contacts import contact_info
 
     ci = contact_info(state, pairs)
-    act = rs.active_particles(state, ci.rattler)
-    xi = hs.shear_xi(b, n)
-    u, info = linsolve.solve_cg(b, -xi, act, rtol=rtol, x0=x0)
-    G = hs.shear_born(b) / volume(state.cell) + jnp.vdot(xi, u) / volume(state.cell)
-    return u, G, info.residual, info.iterations
-
-
-def reference_G(state, pairs, restarts: int = 6):
-    """Independent reference: the numpy pseudo-inverse of the full Hessian (rattler
-    degrees of freedom included, translations as zero modes) for N <= 1024; above, CG at
-    rtol 1e-14 with restarts."""
-    n, d = state.positions.shape
-    if n <= 1024:
-        b = hs.bonds(state, pairs)
-        H = np.asarray(hs.dense(b, n))
-        xi = np.asarray(hs.shear_xi(b, n)).reshape(-1)
-        V = float(volume(state.cell))
-        Hp = np.linalg.pinv(H, rcond=1e-13, hermitian=True)
-        G = (float(hs.shear_born(b)) - xi @ Hp @ xi) / V
-        return float(G), float("nan"), 0
-    u = jnp.zeros_like(state.positions)
-    best = (None, np.inf, 0)
-    its = 0
-    for _ in range(restarts):
-        u, G, res, it = _ref_step(state, pairs, u, 1e-14)
-        its += int(it)
-        if float(res) < best[1] * 0.9:
-            best = (float(G), float(res), its)
-        else:
-            break
-    return best
+    act = np.asarray(rs.active_particles(state, ci.rattler))
+    G, res = REF.G_sparse(state, pairs.idx, pairs.valid, act)
+    info = dict(ref_residual=res, n_rattlers=int(ci.n_rattlers), z_nr=float(ci.z_nr))
+    if state.positions.shape[0] <= 1024:
+        Gp, cond = REF.G_pinv(state, pairs.idx, pairs.valid, act)
+        info.update(pinv_minus_sparse=abs(Gp - G) / abs(G), cond=cond)
+    return G, info
 
 
 def jaxmd_fn(state, pairs, cg_tol):
@@ -123,17 +107,16 @@ def fd_G(state, nl, h):
     return (taus[0] - taus[1]) / (2 * h), conv
 
 
-def run_case(n, kappa, quick, rows):
+def run_case(n, kappa, quick, rows, args):
     s = C.jammed(n, 0.86, seed=0)
     if kappa > 0:
         s = C.cured(s, kappa)
     pairs, nl = C.pairs_for(s)
     t0 = time.perf_counter()
-    G_ref, res_ref, it_ref = reference_G(s, pairs)
+    G_ref, rinfo = reference_G(s, pairs)
     t_ref = time.perf_counter() - t0
-    base = dict(n=n, kappa=kappa, G_ref=G_ref, ref_residual=res_ref)
-    C.log(f"[N={n} kappa={kappa:g}] G_ref {G_ref:.12g} residual {res_ref:.2e} "
-          f"({it_ref} CG its, {t_ref:.1f} s incl. compile)")
+    base = dict(n=n, kappa=kappa, G_ref=G_ref, **rinfo)
+    C.log(f"[N={n} kappa={kappa:g}] G_ref {G_ref:.12g} {rinfo} ({t_ref:.1f} s)")
 
     def add(method, param, t, G, extra=None):
         err = abs(G - G_ref) / abs(G_ref)
@@ -151,10 +134,16 @@ def run_case(n, kappa, quick, rows):
         t, r, _ = C.timed(lambda: resp(s, pairs, method="cg", rtol=rtol), reps)
         add("cg", rtol, t, float(r.G), dict(residual=float(r.solve.residual),
                                             iters=int(r.solve.iterations)))
-    for h in ((1e-5, 1e-6) if quick else (1e-4, 1e-5, 1e-6, 1e-7)):
+    if n > args.fd_max:
+        SKIPPED.add(f"fd at N = {n} (> --fd-max {args.fd_max}: time)")
+    for h in (() if n > args.fd_max else
+              (1e-5, 1e-6) if quick else (1e-4, 1e-5, 1e-6, 1e-7)):
         t, (G, conv), _ = C.timed(lambda: fd_G(s, nl, h), 1)
         add("fd", h, t, float(G), dict(conv=conv))
-    tols = (1e-10,) if quick else (1e-6, 1e-10)
+    tols = (1e-10,) if (quick or n >= 4096) else (1e-6, 1e-10)
+    if n > args.jaxmd_max:
+        tols = ()
+        SKIPPED.add(f"jax-md athermal_moduli at N = {n} (> --jaxmd-max {args.jaxmd_max}: time)")
     for tol in tols:
         fn = jaxmd_fn(s, pairs, tol)
         t1 = time.perf_counter()
@@ -171,14 +160,17 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="N = 256 only, fewer parameters")
     ap.add_argument("--sizes", type=int, nargs="*", default=None)
+    ap.add_argument("--jaxmd-max", type=int, default=4096)
+    ap.add_argument("--fd-max", type=int, default=4096)
     args = ap.parse_args()
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     sizes = args.sizes or ([256] if args.quick else [256, 1024, 4096])
     kappas = (0.0, 1e-5) if args.quick else (0.0, 1e-7, 1e-5)
     rows = []
     t0 = time.perf_counter()
     for n in sizes:
         for k in kappas:
-            run_case(n, k, args.quick, rows)
+            run_case(n, k, args.quick, rows, args)
             C.log(f"  elapsed {time.perf_counter() - t0:.0f} s")
 
     # summary: fastest method with rel_err <= 1e-9 per case, and speed-up vs jax-md
@@ -193,7 +185,9 @@ def main():
             fds = [r for r in rr if r["method"] == "fd"]
             fbest = min(fds, key=lambda r: r["rel_err"]) if fds else None
             summ.append(dict(
-                n=n, kappa=k, G_ref=rr[0]["G_ref"],
+                n=n, kappa=k, G_ref=rr[0]["G_ref"], ref_residual=rr[0]["ref_residual"],
+                pinv=rr[0].get("pinv_minus_sparse"), cond=rr[0].get("cond"),
+                n_rattlers=rr[0]["n_rattlers"], z_nr=rr[0]["z_nr"],
                 lr=f"{best['method']} {best['param']}" if best else "none",
                 lr_wall=best["wall"] if best else None, lr_err=best["rel_err"] if best else None,
                 fd=f"dG={fbest['param']}" if fbest else "-",
@@ -205,10 +199,16 @@ def main():
                 speedup=(jbest["wall"] / best["wall"]) if (best and jbest) else None))
     md = [f"# bench_response ({'quick' if args.quick else 'full'})", "",
           "G of jammed 2D packings (phi = 0.86, kappa_m = 0) and their cured versions. "
-          "Warm wall times (s); rel err against an independent reference (numpy pseudo-inverse of the full Hessian for N <= 1024, CG rtol 1e-14 above). "
+          "Warm wall times (s); rel err against an independent reference (closed-form "
+          "Hessian, scipy sparse LU, package's rattler convention; "
+          "`benchmarks/_reference_G.py`). "
           "`lr` = fastest package linear response with rel err <= 1e-9; `jax-md` = "
           "athermal_moduli on the same energy and pairs, converted with "
           "G = C_xyxy + (sigma_xx - 3 sigma_yy)/4; `fd` = best finite difference.", "",
+          f"Command: `nice -n 10 python benchmarks/bench_response.py "
+          f"{'--quick' if args.quick else ''}{' --sizes ' + ' '.join(map(str, sizes)) if args.sizes else ''}`; "
+          f"machine: {C.environment()['cpus']} shared CPU cores with other jobs running "
+          f"(load average at start {load}), {C.environment()['date']}.", "",
           "## Summary (targets: rel err <= 1e-9, >= 10x faster than athermal_moduli at "
           "N >= 4096)", "",
           C.md_table(summ, [("n", "N"), ("kappa", "kappa_m"), ("G_ref", "G_ref"),
@@ -216,15 +216,20 @@ def main():
                             ("jm", "jax-md"), ("jm_wall", "jax-md s"), ("jm_err", "jax-md err"),
                             ("speedup", "speed-up vs jax-md"), ("fd", "best fd"),
                             ("fd_wall", "fd s"), ("fd_err", "fd err")]),
+          "", "## Reference", "",
+          C.md_table(summ, [("n", "N"), ("kappa", "kappa_m"), ("G_ref", "G_ref (sparse LU)"),
+                            ("ref_residual", "LU residual"), ("pinv", "pinv - sparse"),
+                            ("cond", "cond(H) non-zero modes"), ("n_rattlers", "rattlers"),
+                            ("z_nr", "z_nr")]),
           "", "## All runs", "",
           C.md_table(rows, [("n", "N"), ("kappa", "kappa_m"), ("method", "method"),
                             ("param", "rtol / dGamma / cg_tol"), ("wall", "wall s"),
                             ("G", "G"), ("rel_err", "rel err"), ("residual", "solve residual"),
                             ("iters", "CG its"), ("conv", "converged")])]
-    if not args.quick:
-        md += ["", "Skipped: dense above N = 1024 (O((N d)^3) time, (N d)^2 memory); "
-               "N = 16000 (preparing the jammed packing and jax-md's unpreconditioned CG "
-               "exceed the 15-minute budget on this 2-core machine)."]
+    skipped = ["dense above N = 1024 (O((N d)^3) time, (N d)^2 memory)"] + sorted(SKIPPED)
+    if 16000 not in sizes:
+        skipped.append("N = 16000 (not run in this invocation; see the README/report)")
+    md += ["", "Skipped: " + "; ".join(skipped) + "."]
     C.write_results("response", {"rows": rows, "summary": summ}, "\n".join(md), args.quick)
 
 
