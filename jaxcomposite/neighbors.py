@@ -20,8 +20,8 @@ through unlisted neighbours.
 Two builds give the same list: an O(N^2) distance scan in row blocks, and an O(N) cell
 list in the fractional coordinates of the reduced cell (:mod:`jaxcomposite._celllist`,
 exact for any tilt). :func:`allocate` picks the cell list for N >= :data:`CELL_LIST_MIN_N`
-when every axis of the reduced cell holds at least 3 bins of width D_max + skin, the scan
-otherwise; the choice and the bin grid travel with the list (the shape of
+when every axis of the reduced cell holds at least 3 bins of width D_max + skin and there
+are enough bins for it to pay (:func:`plan_grid`), the scan otherwise; the choice and the bin grid travel with the list (the shape of
 ``NeighborList.bins``), so :func:`update` and :func:`jaxcomposite.relax.relax` rebuild it the
 same way. A full bin or a grid made invalid by compression/shear sets ``overflow`` like a
 full pair list, and :func:`grow` re-plans on the host.
@@ -40,8 +40,13 @@ from .energy import Pairs, periodic_displacement
 
 Array = jnp.ndarray
 
-#: allocate uses the cell-list build from this many particles on (bench_pairs crossover)
+#: "auto" uses the cell-list build from this many particles on, and only with at least
+#: CELL_LIST_MIN_BINS x 3^d bins (the 3^d searched bins are then <= 1/8 of the cell):
+#: bench_pairs (2 shared cores) measured the rebuild 1.4x faster than the scan at 2D N = 256
+#: (8 x 8 bins), 3.5x at 512, 13x at 1024, 130x at 16000; in 3D 0.04x at 3 x 3 x 3 bins
+#: (N = 500), 1.0x at 5 x 5 x 5 (N = 2000), 6x at 7 x 7 x 7 (N = 4000).
 CELL_LIST_MIN_N = 512
+CELL_LIST_MIN_BINS = 8
 
 
 class NeighborList(NamedTuple):
@@ -151,15 +156,19 @@ def plan_grid(positions, cell, diameters, skin: float = 0.3, slack: float = 1.5,
               method: str = "auto") -> tuple | None:
     """Host-side build choice: a cell-list grid ``(nbins, bin_capacity)`` or None (O(N^2)).
 
-    method: ``"auto"`` (cell list for N >= :data:`CELL_LIST_MIN_N` if >= 3 bins per axis),
+    method: ``"auto"`` (cell list for N >= :data:`CELL_LIST_MIN_N` with >= 3 bins per axis
+    and >= :data:`CELL_LIST_MIN_BINS` x 3^d bins in all),
     ``"cells"`` (cell list whenever >= 3 bins per axis), ``"dense"`` (always O(N^2)).
     """
     if method not in ("auto", "cells", "dense"):
         raise ValueError(f"method: must be 'auto', 'cells' or 'dense', got {method!r}")
-    n = np.shape(positions)[0]
+    n, d = np.shape(positions)
     if method == "dense" or (method == "auto" and n < CELL_LIST_MIN_N):
         return None
-    return _celllist.plan(positions, cell, diameters, skin, slack)
+    grid = _celllist.plan(positions, cell, diameters, skin, slack)
+    if method == "auto" and grid is not None and np.prod(grid[0]) < CELL_LIST_MIN_BINS * 3**d:
+        return None  # so few bins that the 3^d-bin search covers most of the cell
+    return grid
 
 
 def allocate(positions, cell, diameters, skin: float = 0.3, slack: float = 1.5,
@@ -182,9 +191,11 @@ _rebuild_jit = jax.jit(rebuild, static_argnames=("capacity", "block", "grid"))
 
 def grow(nl: NeighborList, positions, cell, diameters, slack: float = 1.5) -> NeighborList:
     """Host-side reallocation after an overflow (pairs or bins): re-plans the build with
-    the same choice of method as ``nl`` (cell list or O(N^2))."""
-    method = "dense" if grid_of(nl) is None else "cells"
+    the automatic choice from :data:`CELL_LIST_MIN_N` particles on (the cell may have
+    changed enough to change it), the build of ``nl`` below."""
     n = np.shape(positions)[0]
-    if method == "dense" and n >= CELL_LIST_MIN_N:
-        method = "auto"  # e.g. a cell that has grown enough for >= 3 bins again
+    if n >= CELL_LIST_MIN_N:
+        method = "auto"
+    else:
+        method = "dense" if grid_of(nl) is None else "cells"
     return allocate(positions, cell, diameters, float(nl.skin), slack, method=method)
