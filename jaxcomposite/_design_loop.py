@@ -19,8 +19,12 @@ from .relax import RelaxParams
 
 def make_packs(spec: dict):
     """Relaxed packings (batched State) for the spec's [packing] table."""
-    from . import relax as rx
+    import importlib
+
+    from . import neighbors as nb
     from ._state import make_state
+
+    rx = importlib.import_module("jaxcomposite.relax")  # the module (jc.relax is a function)
 
     P = spec["packing"]
     if P.get("state"):
@@ -36,7 +40,8 @@ def make_packs(spec: dict):
         vol = np.sum(np.pi * D**2 / 4) if d == 2 else np.sum(np.pi * D**3 / 6)
         L = (vol / phi) ** (1.0 / d)
         st = make_state(rng.uniform(0, L, (n, d)), D, L * np.eye(d))
-        st, _, info = rx.relax(st, params=RelaxParams(atol=1e-14, rtol=1e-11))
+        nl = None if n <= ds.DENSE_MAX else nb.allocate(st.positions, st.cell, st.diameters)
+        st, _, info = rx.relax(st, nl, params=RelaxParams(atol=1e-14, rtol=1e-11))
         if not bool(info.converged):
             raise RuntimeError(f"packing: seed {seed} did not relax")
         out.append(st)
@@ -168,7 +173,7 @@ def run_design(spec: dict, progress: bool = False) -> dict:
     res = design_loop(spec, packs, log, progress)
     logf.close()
     re = resimulate(res["theta"], spec, packs)
-    curves, _, _ = ds.simulate(res["theta"], packs, proto_of(spec),
+    curves, events, _ = ds.simulate(res["theta"], packs, proto_of(spec),
                                RelaxParams(atol=spec["relax"]["atol"],
                                            rtol=spec["relax"]["rtol"]))
     obs_pred = np.asarray(obj_.ensemble_observable(spec["objective"], jnp.asarray(curves["tau"]),
@@ -178,10 +183,14 @@ def run_design(spec: dict, progress: bool = False) -> dict:
     summary = {"theta": res["theta"], "loss": res["loss"], "initial_loss": res["initial_loss"],
                "observable_predicted": obs_pred, "observable_resimulated": obs_re,
                "G_predicted": curves["G"].tolist(), "G_resimulated": re["G"].tolist(),
-               "iterations": len(res["history"])}
+               "iterations": len(res["history"]), "events_found_path": events,
+               "eig_check": curves["eig_check"]}
     with open(os.path.join(out, "design.json"), "w") as f:
         json.dump(summary, f, indent=1)
     if progress:
-        print(f"design: loss {res['initial_loss']:.3e} -> {res['loss']:.3e}; results in {out}",
+        kinds = sorted({k for e in events for k in e["kinds"]})
+        print(f"design: loss {res['initial_loss']:.3e} -> {res['loss']:.3e}; observable "
+              f"predicted {obs_pred} re-simulated {obs_re}; {len(events)} events on the found "
+              f"path {kinds}; results in {out}/design.json, log {out}/history.jsonl",
               file=sys.stderr)
     return summary

@@ -12,25 +12,30 @@ The protocol (SPEC §4), with a fixed number of quasi-static steps per stage:
 theta = {phi, eps, gamma_prep, amplitude, kappa_m, eps_post} (scalars) plus optionally
 ``spring_weights`` (S, M) (a per-spring stiffness field on the cured topology).
 
-Forward: a host loop of jitted, sample-vmapped steps (affine F_k(theta), then the minimiser
-:func:`jaxcomposite.relax.relax_core`), keeping the converged positions (the tape).
-Backward: the same steps in reverse, each a VJP of the step written with
+Forward: a host loop of jitted steps (affine F_k(theta), then the minimiser
+:func:`jaxcomposite.relax.relax_core`), keeping the converged positions and the pair list
+valid there (the tape); samples are vmapped over all pairs up to N = 128, and carry their
+own neighbour lists above (:mod:`jaxcomposite._design_steps`), so N = 1024 costs O(N) per
+force evaluation. Backward: the same steps in reverse, each a VJP of the step written with
 :func:`jaxcomposite.implicit.at_minimum` (implicit adjoint H lambda = Q g, no minimiser
 iterations differentiated) and of the observables tau, G = Born - Xi^T H^+ Xi
-(:func:`jaxcomposite.implicit.pinv_solve`). The cure is differentiable through the positions
-(rest lengths); the Voronoi topology is computed on the host and not differentiated.
+(:func:`jaxcomposite.implicit.pinv_solve`; dense LU for N d <= 1200, CG above). The cure
+is differentiable through the positions (rest lengths); the Voronoi topology is computed
+on the host and not differentiated.
 
 Events (non-smooth points), detected at every step and returned with the gradient:
 ``contact_change`` (load-bearing contact set differs from the previous step),
 ``near_contact`` (a contact overlap or an active gap below ``1e-8``: the Hertz third
 derivative ~ x^(-1/2) is singular there), ``unstable`` (lowest non-trivial Hessian
-eigenvalue <= 0, dense eigvalsh for N d <= 600), ``not_converged``; at the cure,
-a ValueError if the Voronoi springs exceed the padded capacity. Gradients are exact on smooth segments (no events).
+eigenvalue <= 1e-12 relative: dense eigvalsh for N d <= 600, above that a Lanczos Ritz value,
+an upper bound of lambda_min, so the flag is certain; steps where the Lanczos interval
+cannot decide are counted in ``curves["eig_unresolved"]``, and every record names its
+``eig_check``), ``not_converged``; at the cure, a ValueError if the Voronoi springs exceed
+the padded capacity. Gradients are exact on smooth segments (no events).
 """
 
 from __future__ import annotations
 
-from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -38,17 +43,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _design_objectives as obj_
-from . import hessian as hs
+from . import _design_steps as st_
 from . import implicit as im
-from . import neighbors as nb
 from ._state import State
-from .cell import deform, packing_fraction, pure_shear, simple_shear, volume
-from .contacts import contact_info, pair_vectors
-from .relax import RelaxParams, relax_core
-from .response import stress_tau_pressure
+from .cell import packing_fraction, pure_shear, simple_shear
+from .relax import RelaxParams
 
 SCALARS = obj_.PARAMS
-NEAR = 1e-8
+NEAR = st_.NEAR
+DENSE_MAX = st_.DENSE_MAX
+observables = st_.observables
+_fl, _st = st_.fl_of, st_.st_of
 
 
 class Protocol(NamedTuple):
@@ -60,87 +65,6 @@ class Protocol(NamedTuple):
     strains: tuple = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2)
     directions: tuple = (1,)
     phi_step: bool = True
-
-
-def _fl(st: State) -> dict:
-    return {k: getattr(st, k) for k in im._FLOATS}
-
-
-def _st(fl: dict, springs) -> State:
-    return State(springs=springs, **fl)
-
-
-def observables(st: State, pairs, method="dense"):
-    """(tau, G, pressure) of a force-balanced state, differentiable (third derivatives)."""
-    n = st.positions.shape[0]
-    V = volume(st.cell)
-    b = hs.bonds(st, pairs)
-    _, tau, p = stress_tau_pressure(b, V)
-    xi = hs.shear_xi(b, n)
-    act = jax.lax.stop_gradient(im.active_set(st, pairs))
-    u = im.pinv_solve(st, pairs, -xi, act, method=method)
-    return jnp.stack([tau, hs.shear_born(b) / V + jnp.vdot(xi, u) / V, p])
-
-
-def _diagnose(st: State, pairs, eig: bool):
-    n = st.positions.shape[0]
-    ci = contact_info(st, pairs)
-    act = im.active_set(st, pairs)
-    i, j = pairs.idx[:, 0], pairs.idx[:, 1]
-    r = jnp.linalg.norm(pair_vectors(st, pairs), axis=-1)
-    x = 1.0 - r / (0.5 * (st.diameters[i] + st.diameters[j]))
-    both = pairs.valid & act[i] & act[j]
-    bear = ci.in_contact & both
-    keys = jnp.sort(jnp.where(bear, i * n + j, n * n))
-    margin = jnp.min(jnp.where(both, jnp.abs(x), jnp.inf))
-    lam = im.lowest_eigenvalue(st, pairs, act) if eig else jnp.asarray(jnp.nan)
-    scale = jnp.mean(jnp.trace(hs.diagonal_blocks(hs.bonds(st, pairs), n), axis1=1, axis2=2))
-    return keys, margin, lam / jnp.maximum(scale, 1e-300)
-
-
-def _fwd_one(st, F, p, eig, obs, method):
-    s0 = deform(st, F)
-    s1, _, info = relax_core(s0, None, p)
-    pairs = nb.all_pairs(st.positions.shape[0])
-    o = observables(s1, pairs, method) if obs else jnp.zeros((3,))
-    return s1.positions, info.converged, _diagnose(s1, pairs, eig), o
-
-
-@partial(jax.jit, static_argnames=("p", "eig", "obs", "method"))
-def _fwd(st, F, p, eig, obs, method):
-    return jax.vmap(lambda s: _fwd_one(s, F, p, eig, obs, method))(st)
-
-
-@partial(jax.jit, static_argnames=("cfg", "obs", "method"))
-def _bwd(fl, springs, F, R, ct_fl, ct_o, cfg, obs, method):
-    def one(fl, sp, R, ctf, cto):
-        pairs = nb.all_pairs(R.shape[0])
-
-        def f(fl, F):
-            st = im.at_minimum(deform(_st(fl, sp), F), pairs, R, cfg)
-            o = observables(st, pairs, method) if obs else jnp.zeros((3,))
-            return _fl(st), o
-
-        return jax.vjp(f, fl, F)[1]((ctf, cto))
-
-    a, b = jax.vmap(one)(fl, springs, R, ct_fl, ct_o)
-    return a, jnp.sum(b, axis=0)
-
-
-def _cure_fl(fl, springs, mask, kappa, w):
-    st = _st(fl, springs)
-    l = jnp.linalg.norm(pair_vectors(st, nb.Pairs(springs, mask)), axis=-1)
-    return {**fl, "rest_lengths": jnp.where(mask, l, 1.0), "kappa_m": kappa,
-            "spring_weights": jnp.where(mask, w, 0.0)}
-
-
-_cure_j = jax.jit(jax.vmap(_cure_fl, in_axes=(0, 0, 0, None, 0)))
-
-
-@jax.jit
-def _cure_vjp(fl, springs, mask, kappa, w, ct):
-    f = jax.vmap(_cure_fl, in_axes=(0, 0, 0, None, 0))
-    return jax.vjp(lambda a, k, ww: f(a, springs, mask, k, ww), fl, kappa, w)[1](ct)
 
 
 def pre_Fs(theta, proto: Protocol, phi0, d):
@@ -202,88 +126,108 @@ def cure_topology(positions, cell, m_max=None):
 
 
 class Tape(NamedTuple):
-    pre: list  # [(fl_prev, R)] per pre-cure step
+    pre: list  # [(fl_prev, R, pairs)] per pre-cure step; pairs None (all) or [Pairs per sample]
     cure: tuple  # (fl_pre, springs, mask)
-    post: dict  # direction -> [(fl_prev, R)]
+    post: dict  # direction -> [(fl_prev, R, pairs)]
     Fpre: object
     Fpost: dict
 
 
-def _events(stage, k, diag, conv, prev_keys, track=None):
-    keys, margin, lam = (np.asarray(a) for a in diag)
-    if track is not None:
-        track["min_margin"] = np.minimum(track["min_margin"], margin)
-        track["min_lambda"] = np.fmin(track["min_lambda"], lam)
-    ev = []
-    for s in range(keys.shape[0]):
-        kinds = []
-        if prev_keys is not None and not np.array_equal(keys[s], prev_keys[s]):
-            kinds.append("contact_change")
-        if margin[s] < NEAR:
-            kinds.append("near_contact")
-        if np.isfinite(lam[s]) and lam[s] <= 1e-12:
-            kinds.append("unstable")
-        if not bool(np.asarray(conv)[s]):
-            kinds.append("not_converged")
-        if kinds:
-            ev.append({"stage": stage, "step": k, "sample": s, "kinds": kinds,
-                       "margin": float(margin[s]), "lambda_min": float(lam[s])})
-    return ev, keys
+def _step(st, nls, F, p, eig, obs, method):
+    """Forward step of the batch: (R, nls, converged, [diag per sample], obs (S, 3))."""
+    if nls is None:
+        R, conv, diag, o = st_.fwd_all(st, F, p, eig, obs, method)
+        return R, None, conv, [st_.unbatch(diag, s) for s in range(R.shape[0])], o
+    out = [st_.fwd_nl(st_.unbatch(st, s), nl, F, p, eig, obs, method)
+           for s, nl in enumerate(nls)]
+    R = jnp.stack([o[0] for o in out])
+    return (R, [o[1] for o in out], np.asarray([bool(o[2]) for o in out]),
+            [o[3] for o in out], jnp.stack([o[4] for o in out]))
+
+
+def _pairs(nls):
+    return None if nls is None else [nl.pairs for nl in nls]
+
+
+def _stage(st, nls, Fs, p, eig, obs_from, method, stage, track, n):
+    """Forward over the affine steps ``Fs`` of one stage; observables from step
+    ``obs_from`` on. Returns (state, nls, tape rows, events, observables rows)."""
+    keys, rows, events, obs = None, [], [], []
+    for k, F in enumerate(Fs):
+        R, nls, conv, diag, o = _step(st, nls, F, p, eig, k >= obs_from, method)
+        rows.append((_fl(st), R, _pairs(nls)))
+        ev, keys = st_.events(stage, k, diag, conv, keys, n, eig, track)
+        events += ev
+        obs.append(np.asarray(o))
+        st = st._replace(positions=R, cell=jnp.einsum("ij,sjk->sik", F, st.cell))
+    return st, nls, rows, events, obs
 
 
 def simulate(theta: dict, packs: State, proto: Protocol, p: RelaxParams = RelaxParams(),
-             method="dense", eig=None):
-    """Forward protocol on a batch of packings (leading sample axis). Returns
-    (curves {tau, G, pressure: (S, n_dir, K)}, events, tape)."""
+             method="auto", eig=None, skin: float = 0.3, dense_max: int = DENSE_MAX):
+    """Forward protocol on a batch of packings (leading sample axis).
+
+    Pairs: all pairs up to ``dense_max`` particles, neighbour lists (skin ``skin``)
+    above (see :mod:`jaxcomposite._design_steps`). ``eig``: None (dense eigvalsh for
+    N d <= 600, Lanczos above), True/"dense", "lanczos", False/"none".
+    Returns (curves {tau, G, pressure: (S, n_dir, K), min_margin, min_lambda,
+    eig_unresolved: (S,), eig_check: str}, events, tape).
+    """
     d = packs.positions.shape[-1]
     n = packs.positions.shape[-2]
-    eig = (n * d <= 600) if eig is None else eig
+    eig = st_.eig_mode(eig, n, d)
     phi0 = packing_fraction(packs.diameters[0], packs.cell[0])
     th = {k: jnp.asarray(v, jnp.float64) for k, v in theta.items()}
     Fpre = pre_Fs(th, proto, phi0, d)
     packs = pad_packs(packs) if packs.springs.shape[-2] == 0 else packs
-    st, events, keys, pre = packs, [], None, []
     S = packs.positions.shape[0]
-    track = {"min_margin": np.full(S, np.inf), "min_lambda": np.full(S, np.nan)}
-    for k, F in enumerate(Fpre):
-        R, conv, diag, _ = _fwd(st, F, p, eig, True, method)
-        pre.append((_fl(st), R))
-        ev, keys = _events("pre", k, diag, conv, keys, track)
-        events += ev
-        st = st._replace(positions=R, cell=jnp.einsum("ij,sjk->sik", F, st.cell))
+    nls = None if n <= dense_max else [st_.allocate(st_.unbatch(packs, s), skin)
+                                       for s in range(S)]
+    track = {"min_margin": np.full(S, np.inf), "min_lambda": np.full(S, np.nan),
+             "eig_unresolved": np.zeros(S, np.int64)}
+    st, nls, pre, events, _ = _stage(packs, nls, Fpre, p, eig, len(Fpre), method, "pre",
+                                     track, n)
     springs, mask = cure_topology(st.positions, st.cell, spring_capacity(n, d))
     M = mask.shape[1]
     w = th.get("spring_weights", jnp.ones((S, M)))
     if w.shape != (S, M):
         raise ValueError(f"spring_weights: expected shape {(S, M)}, got {w.shape}")
     fl_pre = _fl(st)
-    flc = _cure_j(fl_pre, springs, mask, th["kappa_m"], w)
-    cured = _st(flc, springs)
+    cured = _st(st_.cure_j(fl_pre, springs, mask, th["kappa_m"], w), springs)
     curves = {"tau": [], "G": [], "pressure": []}
     post, Fpost = {}, {}
     for r in proto.directions:
-        Fp = post_Fs(th, proto, r, d)
-        st, rows, post[r], keys = cured, [], [], None
-        for k, F in enumerate(Fp):
-            R, conv, diag, o = _fwd(st, F, p, eig, True, method)
-            post[r].append((_fl(st), R))
-            ev, keys = _events(f"post{r:+d}", k, diag, conv, keys, track)
-            events += ev
-            rows.append(np.asarray(o))
-            st = st._replace(positions=R, cell=jnp.einsum("ij,sjk->sik", F, st.cell))
-        Fpost[r] = Fp
+        Fpost[r] = post_Fs(th, proto, r, d)
+        _, _, post[r], ev, rows = _stage(cured, nls, Fpost[r], p, eig, proto.n_post, method,
+                                         f"post{r:+d}", track, n)
+        events += ev
         rows = np.stack(rows[proto.n_post:], axis=1)  # (S, K, 3)
         curves["tau"].append(r * rows[..., 0])
         curves["G"].append(rows[..., 1])
         curves["pressure"].append(rows[..., 2])
     curves = {k: np.stack(v, axis=1) for k, v in curves.items()}
     curves.update(track)  # smallest |overlap| of active pairs / lowest relative eigenvalue
+    curves["eig_check"] = eig
     tape = Tape(pre, (fl_pre, springs, mask), post, Fpre, Fpost)
     return curves, events, tape
 
 
+def _bwd(fl, springs, F, R, pairs, ctf, co, cfg, obs, method):
+    """Reverse step of the batch (per sample when neighbour lists are used)."""
+    if pairs is None:
+        return st_.bwd(fl, springs, F, R, None, ctf, co, cfg, obs, method)
+    outs = []
+    for s, pr in enumerate(pairs):
+        one = lambda x: jax.tree_util.tree_map(lambda a: a[s:s + 1], x)  # noqa: E731
+        bp = jax.tree_util.tree_map(lambda a: a[None], pr)
+        outs.append(st_.bwd(one(fl), one(springs), F, one(R), bp, one(ctf), one(co), cfg,
+                            obs, method))
+    a = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *[o[0] for o in outs])
+    return a, sum(o[1] for o in outs)
+
+
 def backward(theta, tape: Tape, proto: Protocol, ct_tau, ct_G, d, phi0,
-             cfg: im.AdjointConfig, method="dense"):
+             cfg: im.AdjointConfig, method="auto"):
     """Reverse pass: d(loss)/d theta from cotangents of the curves (S, n_dir, K)."""
     th = {k: jnp.asarray(v, jnp.float64) for k, v in theta.items()}
     fl_pre, springs, mask = tape.cure
@@ -294,12 +238,13 @@ def backward(theta, tape: Tape, proto: Protocol, ct_tau, ct_G, d, phi0,
         ctf = jax.tree_util.tree_map(jnp.zeros_like, steps[-1][0])
         ctF = []
         for k in range(len(steps) - 1, -1, -1):
-            fl, R = steps[k]
+            fl, R, pairs = steps[k]
             co = jnp.zeros((ctf["positions"].shape[0], 3))
             km = k - proto.n_post
             if km >= 0:
                 co = co.at[:, 0].set(r * ct_tau[:, ir, km]).at[:, 1].set(ct_G[:, ir, km])
-            ctf, cF = _bwd(fl, springs, tape.Fpost[r][k], R, ctf, co, cfg, True, method)
+            ctf, cF = _bwd(fl, springs, tape.Fpost[r][k], R, pairs, ctf, co, cfg, km >= 0,
+                           method)
             ctF.append(cF)
         ctF = jnp.stack(ctF[::-1])
         g = jax.vjp(lambda t: post_Fs(t, proto, r, d), th)[1](ctF)[0]
@@ -307,15 +252,16 @@ def backward(theta, tape: Tape, proto: Protocol, ct_tau, ct_G, d, phi0,
         ct_cured = ctf if ct_cured is None else jax.tree_util.tree_map(jnp.add, ct_cured, ctf)
     S, M = mask.shape
     w = th.get("spring_weights", jnp.ones((S, M)))
-    ctf, ck, cw = _cure_vjp(fl_pre, springs, mask, th["kappa_m"], w, ct_cured)
+    ctf, ck, cw = st_.cure_vjp(fl_pre, springs, mask, th["kappa_m"], w, ct_cured)
     ct_th["kappa_m"] = ct_th["kappa_m"] + ck
     if "spring_weights" in th:
         ct_th["spring_weights"] = ct_th["spring_weights"] + cw
     ctF = []
     sp0 = jnp.tile(jnp.asarray([[0, 1]], jnp.int64), (S, M, 1))
     for k in range(len(tape.pre) - 1, -1, -1):
-        fl, R = tape.pre[k]
-        ctf, cF = _bwd(fl, sp0, tape.Fpre[k], R, ctf, jnp.zeros((S, 3)), cfg, True, method)
+        fl, R, pairs = tape.pre[k]
+        ctf, cF = _bwd(fl, sp0, tape.Fpre[k], R, pairs, ctf, jnp.zeros((S, 3)), cfg, False,
+                       method)
         ctF.append(cF)
     if ctF:
         g = jax.vjp(lambda t: pre_Fs(t, proto, phi0, d), th)[1](jnp.stack(ctF[::-1]))[0]
@@ -323,9 +269,13 @@ def backward(theta, tape: Tape, proto: Protocol, ct_tau, ct_G, d, phi0,
     return ct_th
 
 
-def value_and_grad(theta, packs, proto, objective, p=RelaxParams(), method="dense"):
-    """(loss, grad dict, report) of the ensemble objective (see _design_objectives)."""
-    curves, events, tape = simulate(theta, packs, proto, p, method)
+def value_and_grad(theta, packs, proto, objective, p=RelaxParams(), method="auto", eig=None,
+                   dense_max: int = DENSE_MAX):
+    """(loss, grad dict, report) of the ensemble objective (see _design_objectives).
+
+    report: events (list of records), curves (of :func:`simulate`), observable, smooth
+    (no events), eig_check (how stability was checked: dense / lanczos / none)."""
+    curves, events, tape = simulate(theta, packs, proto, p, method, eig, dense_max=dense_max)
     tau, G = jnp.asarray(curves["tau"]), jnp.asarray(curves["G"])
     loss, (ct_tau, ct_G) = jax.value_and_grad(
         lambda t, g: obj_.ensemble_loss(objective, t, g), argnums=(0, 1))(tau, G)
@@ -335,7 +285,7 @@ def value_and_grad(theta, packs, proto, objective, p=RelaxParams(), method="dens
     grad = backward(theta, tape, proto, ct_tau, ct_G, d, phi0, cfg, method)
     value = obj_.ensemble_observable(objective, tau, G)
     return float(loss), grad, {"events": events, "curves": curves, "observable": value,
-                               "smooth": not events}
+                               "smooth": not events, "eig_check": curves["eig_check"]}
 
 
 def load_design_spec(path) -> dict:

@@ -200,5 +200,61 @@ def lowest_eigenvalue(state: State, pairs: Pairs, active: Array) -> Array:
     return jnp.where(has, jnp.linalg.eigvalsh(A)[0], jnp.inf)
 
 
+def lowest_eigenvalue_lanczos(state: State, pairs: Pairs, active: Array, m: int = 120,
+                              seed: int = 0):
+    """Matrix-free estimate of the lowest eigenvalue of Q H Q on range(Q) (large N).
+
+    Lanczos (Lanczos 1950; Golub & Van Loan, Matrix Computations, sec. 10.1) with full
+    re-orthogonalisation on Hessian-vector products (:func:`jaxcomposite.hessian.matvec`,
+    O(#bonds) each), started from a fixed random vector projected onto range(Q), so the
+    zero modes (translations, free rattlers) never enter. ``m`` steps (static) give the
+    tridiagonal T_m; its lowest eigenvalue theta (the Ritz value) and the residual norm
+    r = beta_m |s_m| of the Ritz pair are returned. Guarantees: theta >= lambda_min
+    (Courant-Fischer), so theta <= 0 *certifies* a soft or unstable mode; an eigenvalue lies
+    in [theta - r, theta + r] (Kahan), so theta - r > 0 certifies stability unless Lanczos
+    missed the lowest eigenvector altogether (a measure-zero event for a random start).
+    Memory O(m N d). Returns (theta, r), both in energy / length^2 units.
+    """
+    n, d = state.positions.shape
+    nd = n * d
+    m = max(2, min(m, nd - d))
+    b = hs.bonds(state, pairs)
+    Q = linsolve.projector(active)
+
+    def A(v):
+        return Q(hs.matvec(b, Q(v.reshape(n, d)))).reshape(-1)
+
+    v0 = Q(jax.random.normal(jax.random.PRNGKey(seed), (n, d), jnp.float64)).reshape(-1)
+    v0 = v0 / jnp.maximum(jnp.linalg.norm(v0), 1e-300)
+    V = jnp.zeros((m + 1, nd), jnp.float64).at[0].set(v0)
+
+    def body(k, c):
+        V, al, be = c
+        w = A(V[k])
+        a = jnp.vdot(V[k], w)
+        mask = (jnp.arange(m + 1) <= k).astype(jnp.float64)[:, None]
+        Vk = V * mask
+        for _ in range(2):  # full re-orthogonalisation, twice ("twice is enough")
+            w = w - Vk.T @ (Vk @ w)
+        w = Q(w.reshape(n, d)).reshape(-1)
+        bk = jnp.linalg.norm(w)
+        ok = bk > 1e-14 * jnp.maximum(jnp.abs(a), 1e-300)  # invariant subspace: stop there
+        V = V.at[k + 1].set(jnp.where(ok, w / jnp.where(ok, bk, 1.0), 0.0))
+        return V, al.at[k].set(a), be.at[k].set(jnp.where(ok, bk, 0.0))
+
+    V, al, be = jax.lax.fori_loop(0, m, body, (V, jnp.zeros(m), jnp.zeros(m)))
+    # after a breakdown at step k the later rows are zero vectors: a = 0 there would add
+    # spurious zero Ritz values, so the tridiagonal is cut at the first zero beta
+    live = jnp.cumprod((be > 0).astype(jnp.float64)) > 0
+    keep = jnp.concatenate([jnp.ones((1,), bool), live[:-1]])
+    big = 1e3 * jnp.max(jnp.abs(al)) + 1.0
+    T = jnp.diag(jnp.where(keep, al, big)) + jnp.diag(jnp.where(live, be, 0.0)[:-1], 1) \
+        + jnp.diag(jnp.where(live, be, 0.0)[:-1], -1)
+    w, s = jnp.linalg.eigh(T)
+    theta, r = w[0], jnp.abs(be[-1] * s[-1, 0])
+    has = jnp.sum(active) > 1
+    return jnp.where(has, theta, jnp.inf), jnp.where(has, r, 0.0)
+
+
 __all__ = ["AdjointConfig", "relax_implicit", "at_minimum", "pinv_solve", "adjoint", "active_set",
-           "lowest_eigenvalue", "pairs_of", "RelaxInfo"]
+           "lowest_eigenvalue", "lowest_eigenvalue_lanczos", "pairs_of", "RelaxInfo"]

@@ -112,6 +112,30 @@ def test_contact_change_is_flagged(pack2d):
     assert any(k == "contact_change" and s.startswith("post") for s, k in kinds), ev
 
 
+def test_neighbor_list_path_equals_all_pairs(pack2d):
+    """The large-N path (per-sample neighbour lists, Lanczos stability check) gives the
+    curves, gradient and events of the all-pairs path (dense reference) on the same packing."""
+    packs = ds._stack([pack2d])
+    proto = ds.Protocol(n_eps=1, n_prep=1, n_post=1, strains=(1e-3, 1e-2))
+    theta = dict(THETA, phi=float(ds.packing_fraction(pack2d.diameters, pack2d.cell)),
+                 amplitude=0.0)
+    obj = {"kind": "G_at_strain", "index": -1, "target": 0.05}
+    La, ga, ra = ds.value_and_grad(theta, packs, proto, obj, TIGHT)
+    Ln, gn, rn = ds.value_and_grad(theta, packs, proto, obj, TIGHT, dense_max=0,
+                                   eig="lanczos")
+    assert ra["eig_check"] == "dense" and rn["eig_check"] == "lanczos"
+    for k in ("tau", "G"):
+        np.testing.assert_allclose(rn["curves"][k], ra["curves"][k], rtol=1e-9)
+    gmax = max(abs(float(ga[k])) for k in ob.PARAMS)
+    for k in ob.PARAMS:
+        assert abs(float(gn[k]) - float(ga[k])) <= 1e-8 * gmax, (k, gn[k], ga[k])
+    key = [(e["stage"], e["step"], e["kinds"]) for e in ra["events"]]
+    assert [(e["stage"], e["step"], e["kinds"]) for e in rn["events"]] == key
+    # N d = 64: Lanczos spans the whole space, so its Ritz value is the dense eigenvalue
+    np.testing.assert_allclose(rn["curves"]["min_lambda"], ra["curves"]["min_lambda"],
+                               rtol=1e-7)
+
+
 @pytest.mark.parametrize("patch, key", [
     ({"objective": {"kind": "nope"}}, "objective.kind"),
     ({"design": {"vars": ["kappa_m"], "bounds": {"kappa_m": [1e-3, 20.0]}}},

@@ -115,3 +115,19 @@ def test_lowest_eigenvalue_positive_at_minimum(cured2d):
     act = im.active_set(cured2d, pairs)
     lam = float(im.lowest_eigenvalue(cured2d, pairs, act))
     assert 0 < lam < np.inf
+
+
+def test_lanczos_lowest_eigenvalue_vs_dense(cured2d):
+    """Matrix-free Ritz value (the large-N stability check of design) against eigvalsh:
+    exact on the full Krylov space, an upper bound after a few steps, and a certain
+    negative sign on an unstable (negative-stiffness spring) Hessian."""
+    pairs = nb.all_pairs(cured2d.positions.shape[0])
+    lz = jax.jit(im.lowest_eigenvalue_lanczos, static_argnames="m")
+    for st in (cured2d, cured2d._replace(kappa_m=jnp.asarray(-1.0))):
+        act = im.active_set(st, pairs)
+        lam = float(im.lowest_eigenvalue(st, pairs, act))
+        full, r_full = (float(x) for x in lz(st, pairs, act, m=10_000))  # capped at N d - d
+        assert abs(full - lam) <= 1e-8 * abs(lam) and r_full <= 1e-6 * abs(lam), (full, lam)
+        few, r_few = (float(x) for x in lz(st, pairs, act, m=12))
+        assert few >= lam - 1e-12 * abs(lam) and r_few > 0, (few, lam)
+    assert lam < 0 and few < 0  # the unstable one: a Ritz value <= 0 certifies it
