@@ -34,7 +34,7 @@ def _jammed_at_rest(c, dim):
     return bool(c["pressure"][0] > 1e-12 and c["z_nr"][0] >= 2 * dim - 0.1)
 
 
-def summarise(path, dim):
+def summarise(paths, dim):
     """Per kappa_m: the paper's observables, per sample and as ensemble mean +- SE.
 
     alpha_max: largest exponent over half-decade windows of G~(tau~) (per sample, and of
@@ -44,7 +44,8 @@ def summarise(path, dim):
     U_na2 peak and the z_nr there; median G / (kappa_m U_na^2 / 2) below z_iso.
     """
     by_k: dict = {}
-    for key, attrs, c in io.iter_runs(path):
+    runs = [r for p in ([paths] if isinstance(paths, str) else paths) for r in io.iter_runs(p)]
+    for key, attrs, c in runs:
         c = {k: np.asarray(v, float) for k, v in c.items()}
         by_k.setdefault(float(attrs["kappa_m"]), []).append((int(attrs["seed"]), c))
     jammed0 = {seed for seed, c in by_k.get(0.0, []) if _jammed_at_rest(c, dim)}
@@ -130,6 +131,9 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=256)
     ap.add_argument("--samples", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=0, help="first sample's seed")
+    ap.add_argument("--also", nargs="*", default=[],
+                    help="tags of other runs (e.g. other seeds) to summarise together")
     ap.add_argument("--phi-eq", type=float, default=0.84)
     ap.add_argument("--phi", type=float, default=0.86)
     ap.add_argument("--hs-sweeps", type=int, default=20000)
@@ -138,17 +142,19 @@ def main():
     ap.add_argument("--strain-max", type=float, default=0.3)
     ap.add_argument("--dgamma-max", type=float, default=2e-3)
     ap.add_argument("--refine-depth", type=int, default=2)
+    ap.add_argument("--max-iter", type=int, default=None,
+                    help="cap on minimiser iterations per step (unconverged steps are counted)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--summarise-only", action="store_true",
                     help="re-analyse an existing results file, run nothing")
     a = ap.parse_args()
     if a.quick:
         a.n, a.samples, a.hs_sweeps, a.points = 64, 2, 300, 12
-    spec = dict(dim=2, n=a.n, samples=a.samples, phi_eq=[a.phi_eq], phi=[a.phi],
+    spec = dict(dim=2, n=a.n, samples=a.samples, seed=a.seed, phi_eq=[a.phi_eq], phi=[a.phi],
                 kappa_m=[0.0, 1e-7, 1e-6, 1e-5], strain_min=a.strain_min,
                 strain_max=a.strain_max, strain_points=a.points, hs_sweeps=a.hs_sweeps,
                 dgamma_max=a.dgamma_max, refine_depth=a.refine_depth)
-    tag = f"n{a.n}_s{a.samples}_phieq{a.phi_eq:g}_phi{a.phi:g}"
+    tag = f"n{a.n}_s{a.samples}_phieq{a.phi_eq:g}_phi{a.phi:g}" + (f"_seed{a.seed}" if a.seed else "")
     out_dir = os.path.join(HERE, "results")
     work = os.path.join(out_dir, "work")
     os.makedirs(work, exist_ok=True)
@@ -158,9 +164,14 @@ def main():
     if a.summarise_only:
         wall = json.load(open(jpath))["wall_s"] if os.path.exists(jpath) else float("nan")
     else:
-        run_scan(spec, path, progress=True)
+        from jaxcomposite.protocols import Context
+        from jaxcomposite.relax import RelaxParams
+
+        ctx = Context(params=RelaxParams(max_iter=a.max_iter)) if a.max_iter else Context()
+        run_scan(spec, path, progress=True, ctx=ctx)
         wall = time.perf_counter() - t0
-    rows = summarise(path, 2)
+    paths = [path] + [os.path.join(work, f"stiffening_{t}.h5") for t in a.also]
+    rows = summarise([p for p in paths if os.path.exists(p)], 2)
     figs = plot_results_file(path, os.path.join(out_dir, f"stiffening_{tag}"))
     md = table(rows, tag, wall)
     print(md)
