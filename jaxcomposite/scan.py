@@ -205,11 +205,15 @@ def _pad_to_devices(kms, ndev):
 
 
 def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.Context(),
-             batched: bool = True, part=None, shard: bool = True):
+             batched: bool | str = "auto", part=None, shard: bool = True):
     """Run (or resume) a scan, writing one result group per finished curve to ``out``.
 
     With ``batched`` the kappa_m > 0 curves of one packing and direction run as one
     vmapped batch (:mod:`jaxcomposite.batch`); kappa_m = 0 (no springs) runs alone.
+    ``batched="auto"`` batches on accelerators only: on CPU the vmapped lock-step batch
+    measured ~3x slower per curve than the loop (``benchmarks/results/throughput.md``:
+    vmapped while-loops run every member until the slowest is done, and vmapped
+    ``lax.cond`` evaluates both branches), while both give the same curves.
     With ``shard`` and several local devices the batch axis is split across them
     (padded to a multiple of the device count; the padding is computed and dropped).
 
@@ -221,6 +225,7 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
     scan SPEC --merge N``) joins them. Every part resumes on its own.
     """
     s = check_spec(spec)
+    batch_curves = (jax.default_backend() != "cpu") if batched == "auto" else bool(batched)
     p_idx, p_cnt = _part(part)
     out = part_path(out, (p_idx, p_cnt))
     strains = pr.log_schedule(s["strain_min"], s["strain_max"], s["strain_points"])
@@ -253,7 +258,7 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
             ps = us[0][1]
             packing = _cached_packing(cache, pkey, ps, progress)
             kms = [u[2] for u in us]
-            if is_zero or len(us) == 1 or not batched or ps.post_pure_shear:
+            if is_zero or len(us) == 1 or not batch_curves or ps.post_pure_shear:
                 results = []
                 for u in us:
                     state = _post(cure(packing, u[2]), ps, ctx)
