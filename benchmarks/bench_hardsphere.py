@@ -1,122 +1,125 @@
 """Benchmark of the hard-sphere swap Monte Carlo (jaxcomposite.prepare.hardsphere).
 
-1. Throughput: production trial moves per second (wall and process-CPU) vs N,
-   2D at phi = 0.70 (N = 256, 1024, 4096) and 3D at phi = 0.50 (N = 512, 2000); these
-   densities keep the (gap-limited) growth stage short; the per-move cost depends only
-   weakly on density (the 2D N = 1024 rows of part 2 give it at phi_eq >= 0.80).
-2. Equilibration, 2D N = 1024 (--quick: 256) at phi_eq = 0.80, 0.84, 0.86: sweeps and wall time to
-   grow to phi_eq, equilibrate, and the production decorrelation: tau_alpha from the
+1. Throughput: production trial moves per second (wall, compilation excluded) vs N,
+   2D at phi = 0.80 (N = 256, 1024, 4096) and 3D at phi = 0.55 (N = 512, 2048), for one
+   sample and for a batch of B = 8 samples in one vmapped loop (batch throughput = the
+   sum over its samples; the wall time is shared).
+2. Equilibration, 2D N = 1024 at phi_eq = 0.80, 0.84, 0.86: sweeps and wall time to grow
+   to phi_eq, equilibrate, and the production decorrelation: tau_alpha from the
    self-intermediate scattering function F_s(k = 2 pi / <D>) with the COM drift removed,
-   the number of tau_alpha covered by the production, F_s at its end, Z = beta P / rho.
+   the number of tau_alpha covered, F_s at its end, Z = beta P / rho vs the SYH EOS.
 
-Usage:  python benchmarks/bench_hardsphere.py [--quick]
-Writes benchmarks/results/hardsphere[_quick].{json,txt} and hardsphere[_quick]_fs.png.
-The host has 2 CPU cores that may be shared: the load average is recorded with each row.
+Usage:  python benchmarks/bench_hardsphere.py [--quick] [--part {1,2,all}]
+Writes benchmarks/results/hardsphere[_quick].{md,json} (and _fs.png). The host has 2 CPU
+cores that may be shared: the 1-minute load average is recorded with every row.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import time
 
 import numpy as np
 
-import jaxcomposite
-from jaxcomposite.prepare.hardsphere import count_overlaps, eos_polydisperse, hard_sphere_liquid
+from _common import RESULTS, md_table, write_results
+from jaxcomposite.prepare.hardsphere import count_overlaps, eos_polydisperse, hard_sphere_liquids
 from jaxcomposite.prepare.sizes import sample_diameters
 
-HERE = os.path.dirname(os.path.abspath(__file__))
 
-
-def run(dim, n, phi, n_sweeps, n_equil, seed=0, grow=200):
-    D = sample_diameters(seed, n, dim)
+def run(dim, n, phi, B, n_sweeps, n_equil, seed0=0):
+    seeds = list(range(seed0, seed0 + B))
+    Ds = [sample_diameters(s, n, dim) for s in seeds]
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    pos, cell, dg = hard_sphere_liquid(seed, D, phi, dim, n_sweeps=n_sweeps,
-                                       n_equil_sweeps=n_equil, grow_sweeps=grow)
+    res = hard_sphere_liquids(seeds, Ds, phi, dim, n_sweeps=n_sweeps, n_equil_sweeps=n_equil,
+                              grow_sweeps=50)
     wall = time.perf_counter() - t0
-    assert count_overlaps(pos, D, cell) == 0 and dg.n_overlaps == 0
-    return D, dg, wall, load0
+    for D, (pos, cell, dg) in zip(Ds, res):
+        assert dg.n_overlaps == 0 and count_overlaps(pos, D, cell) == 0
+    return Ds, [r[2] for r in res], wall, 0.5 * (load0 + os.getloadavg()[0])
+
+
+def throughput(quick, rows):
+    cases = [(2, 256, 0.80), (2, 1024, 0.80), (2, 4096, 0.80), (3, 512, 0.55), (3, 2048, 0.55)]
+    if quick:
+        cases = cases[:2]
+    for dim, n, phi in cases:
+        for B in (1, 8):
+            sweeps = int(np.clip(4e7 / (n * B), 50, 3000)) // (10 if quick else 1)
+            _, dgs, wall, load = run(dim, n, phi, B, sweeps, 20)
+            rate = sum(d.moves_per_second for d in dgs)
+            rows.append(dict(
+                dim=dim, n=n, phi=phi, B=B, production_sweeps=float(dgs[0].sweeps[-1]),
+                moves_per_s=rate, moves_per_s_cpu=sum(d.moves_per_cpu_second for d in dgs),
+                accept_d=float(np.mean([d.accept_displacement for d in dgs])),
+                accept_s=float(np.mean([d.accept_swap for d in dgs])),
+                grow_sweeps=float(np.mean([d.n_grow_sweeps for d in dgs])),
+                compile_s=dgs[0].compile_seconds, wall_s=wall, load=load))
+            print(rows[-1], flush=True)
+
+
+def equilibration(quick, rows, curves):
+    n = 256 if quick else 1024
+    budget = ({0.80: (400, 200), 0.84: (400, 200), 0.86: (400, 200)} if quick else
+              {0.80: (40000, 4000), 0.84: (100000, 10000), 0.86: (100000, 10000)})
+    for phi, (ns, ne) in budget.items():
+        Ds, (dg,), wall, load = run(2, n, phi, 1, ns, ne)
+        tau = dg.tau_alpha_sweeps
+        ph = dg.phase_seconds
+        rows.append(dict(
+            phi_eq=phi, n=n, grow_sweeps=dg.n_grow_sweeps, grow_s=float(ph[0]),
+            equil_sweeps=dg.n_equil_sweeps, equil_s=float(ph[1]),
+            production_sweeps=float(dg.sweeps[-1]), production_s=float(ph[2]),
+            compile_s=dg.compile_seconds, wall_s=wall, tau_alpha=tau,
+            prod_over_tau=float(dg.sweeps[-1] / tau) if np.isfinite(tau) else 0.0,
+            fs_end=float(dg.fs[-1]), z=dg.z_mean, z_err=dg.z_err,
+            z_syh=eos_polydisperse(phi, Ds[0], 2), accept_d=dg.accept_displacement,
+            accept_s=dg.accept_swap, step=dg.step_size, moves_per_s=dg.moves_per_second,
+            load=load))
+        curves[phi] = (dg.sweeps, dg.fs, dg.msd)
+        print(rows[-1], flush=True)
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="~1 minute version")
-    args = ap.parse_args()
-    q = args.quick
-    tag = "hardsphere_quick" if q else "hardsphere"
-    out = {"meta": {"jaxcomposite": jaxcomposite.__version__, "python": platform.python_version(),
-                    "cpus": os.cpu_count(), "quick": q, "date": time.strftime("%Y-%m-%d %H:%M")},
-           "throughput": [], "equilibration": []}
-    lines = []
-    res = os.path.join(HERE, "results")
-    os.makedirs(res, exist_ok=True)
-
-    def save():
-        with open(os.path.join(res, tag + ".json"), "w") as f:
-            json.dump(out, f, indent=1, default=float)
-        with open(os.path.join(res, tag + ".txt"), "w") as f:
-            f.write("\n".join(lines) + "\n")
-
-    def say(s):
-        print(s, flush=True)
-        lines.append(s)
-
-    say("== throughput (production, step frozen; includes the per-block host work)")
-    say(f"{'dim':>3} {'N':>6} {'phi':>5} {'moves/s wall':>13} {'moves/s cpu':>12} "
-        f"{'acc_d':>6} {'acc_s':>6} {'load':>5}")
-    cases = [(2, 256, 0.70), (2, 1024, 0.70), (2, 4096, 0.70), (3, 512, 0.50), (3, 2000, 0.50)]
-    for dim, n, phi in cases:
-        ns = (100 if q else 600) if n <= 1024 else (40 if q else 200)
-        D, dg, wall, load = run(dim, n, phi, ns, 50 if q else 200)
-        row = dict(dim=dim, n=n, phi=phi, moves_per_s_wall=dg.moves_per_second,
-                   moves_per_s_cpu=dg.moves_per_cpu_second, accept_displacement=dg.accept_displacement,
-                   accept_swap=dg.accept_swap, production_sweeps=float(dg.sweeps[-1]),
-                   total_wall_s=wall, load_avg_1min=load)
-        out["throughput"].append(row)
-        say(f"{dim:>3} {n:>6} {phi:>5.2f} {dg.moves_per_second:>13.3e} "
-            f"{dg.moves_per_cpu_second:>12.3e} {dg.accept_displacement:>6.3f} "
-            f"{dg.accept_swap:>6.3f} {load:>5.2f}")
-        save()
-
-    say("")
-    n_eq = 256 if q else 1024
-    say(f"== equilibration, 2D N={n_eq} (swap_fraction 0.2; sweeps = N trial moves)")
-    say(f"{'phi_eq':>6} {'grow_sw':>8} {'grow_s':>7} {'equil_sw':>8} {'prod_sw':>8} {'wall_s':>7} "
-        f"{'tau_a':>9} {'prod/tau':>8} {'Fs_end':>7} {'Z':>7} {'Z_SYH':>6} {'acc_s':>6}")
-    budget = {0.80: (400, 200), 0.84: (400, 200), 0.86: (400, 200)} if q else \
-        {0.80: (12000, 4000), 0.84: (12000, 4000), 0.86: (16000, 4000)}
-    curves = {}
-    for phi, (ns, ne) in budget.items():
-        D, dg, wall, load = run(2, n_eq, phi, ns, ne)
-        tau = dg.tau_alpha_sweeps
-        row = dict(phi_eq=phi, grow_sweeps=dg.n_grow_sweeps, grow_seconds=float(dg.phase_seconds[0]),
-                   equil_sweeps=dg.n_equil_sweeps, equil_seconds=float(dg.phase_seconds[1]),
-                   production_sweeps=float(dg.sweeps[-1]), production_seconds=float(dg.phase_seconds[2]),
-                   wall_s=wall, tau_alpha_sweeps=tau,
-                   production_over_tau=float(dg.sweeps[-1] / tau) if np.isfinite(tau) else 0.0,
-                   fs_end=float(dg.fs[-1]), z=dg.z_mean, z_err=dg.z_err,
-                   z_syh=eos_polydisperse(phi, D, 2), accept_displacement=dg.accept_displacement,
-                   accept_swap=dg.accept_swap, step=dg.step_size,
-                   moves_per_s_wall=dg.moves_per_second, load_avg_1min=load)
-        out["equilibration"].append(row)
-        curves[phi] = (dg.sweeps, dg.fs, dg.msd)
-        say(f"{phi:>6.2f} {dg.n_grow_sweeps:>8.0f} {dg.phase_seconds[0]:>7.1f} {dg.n_equil_sweeps:>8.0f} "
-            f"{dg.sweeps[-1]:>8.0f} {wall:>7.1f} {tau:>9.1f} {row['production_over_tau']:>8.1f} "
-            f"{dg.fs[-1]:>7.3f} {dg.z_mean:>7.2f} {row['z_syh']:>6.2f} {dg.accept_swap:>6.3f}")
-        save()
-    say("tau_a = nan: F_s stayed above 1/e during the production (decorrelation not reached);")
-    say("grow_s includes the one-off JIT compilation.")
-
-    save()
-    with open(os.path.join(res, tag + ".json"), "w") as f:
-        json.dump(out, f, indent=1, default=float)
-    with open(os.path.join(res, tag + ".txt"), "w") as f:
-        f.write("\n".join(lines) + "\n")
-    try:
+    ap.add_argument("--quick", action="store_true", help="~2 minute version")
+    ap.add_argument("--part", choices=["1", "2", "all"], default="all")
+    a = ap.parse_args()
+    name = "hardsphere_quick" if a.quick else "hardsphere"
+    tp, eq, curves = [], [], {}
+    t0 = time.strftime("%Y-%m-%d %H:%M")
+    if a.part in ("1", "all"):
+        throughput(a.quick, tp)
+    if a.part in ("2", "all"):
+        equilibration(a.quick, eq, curves)
+    cmd = "python benchmarks/bench_hardsphere.py" + (" --quick" if a.quick else "") + (
+        f" --part {a.part}" if a.part != "all" else "")
+    md = [f"# Hard-sphere swap Monte Carlo ({t0})", "",
+          f"Command: `nice -n 10 {cmd}`. Machine: 2 CPU cores shared with other jobs (the "
+          "1-minute load average of each row is in `load`; wall-clock rates scale down with "
+          "it). Throughput = production trial moves per wall second, compilation excluded; "
+          "batched rows: B samples in one vmapped loop, rate summed over the batch.", ""]
+    if tp:
+        md += ["## Throughput (target >= 7e6 trial moves/s on the 2 cores)", "", md_table(tp, [
+            ("dim", "dim"), ("n", "N"), ("phi", "phi"), ("B", "B"),
+            ("production_sweeps", "prod. sweeps"), ("moves_per_s", "moves/s"),
+            ("moves_per_s_cpu", "moves/s (CPU time)"), ("accept_d", "acc disp"),
+            ("accept_s", "acc swap"), ("grow_sweeps", "growth sweeps"),
+            ("compile_s", "compile s"), ("load", "load")]), ""]
+    if eq:
+        md += ["## Reaching and equilibrating phi_eq (2D, swap fraction 0.2)", "", md_table(eq, [
+            ("phi_eq", "phi_eq"), ("n", "N"), ("grow_sweeps", "growth sweeps"), ("grow_s", "growth s"),
+            ("equil_sweeps", "equil sweeps"), ("equil_s", "equil s"),
+            ("production_sweeps", "prod sweeps"), ("production_s", "prod s"),
+            ("tau_alpha", "tau_alpha (sweeps)"), ("prod_over_tau", "prod/tau"),
+            ("fs_end", "F_s end"), ("z", "Z"), ("z_err", "Z err"), ("z_syh", "Z SYH"),
+            ("accept_s", "acc swap"), ("moves_per_s", "moves/s"), ("load", "load")]), "",
+            "tau_alpha = nan: F_s(2 pi/<D>) stayed above 1/e during the production. "
+            "Seconds exclude compilation (`compile_s` in the JSON)."]
+    write_results(name, {"throughput": tp, "equilibration": eq, "command": cmd}, "\n".join(md),
+                  a.quick)
+    if curves:
         import matplotlib
 
         matplotlib.use("Agg")
@@ -131,9 +134,7 @@ def main():
         ax[1].set(xlabel="sweeps", ylabel="MSD / <D>^2")
         ax[0].legend()
         fig.tight_layout()
-        fig.savefig(os.path.join(res, tag + "_fs.png"), dpi=120)
-    except Exception as e:  # pragma: no cover - plotting is optional
-        print("plot skipped:", e)
+        fig.savefig(RESULTS / f"{name}_fs.png", dpi=120)
 
 
 if __name__ == "__main__":

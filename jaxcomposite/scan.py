@@ -134,17 +134,35 @@ def units(s: dict):
                     yield pkey, ps_, km, d, f"{pkey}/s{seed}/k{km:g}/{'R' if d > 0 else 'L'}"
 
 
-def _cached_packing(cache_dir, pkey, ps: PrepareSpec, progress) -> State:
-    path = os.path.join(cache_dir, f"{pkey}_s{ps.seed}.h5")
+def _cache_path(cache_dir, pkey, ps: PrepareSpec) -> str:
+    return os.path.join(cache_dir, f"{pkey}_s{ps.seed}.h5")
+
+
+def _cached_packing(cache_dir, pkey, ps: PrepareSpec, progress, hard_sphere=None) -> State:
+    path = _cache_path(cache_dir, pkey, ps)
     if os.path.exists(path):
         return io.load_state(path, "uncured")
-    prep = prepare(ps, progress=progress)
+    prep = prepare(ps, progress=progress, hard_sphere=hard_sphere)
     tmp = path + ".tmp"
     from .prepare.pipeline import write_prepared
 
     write_prepared(tmp, prep, ps)
     os.replace(tmp, path)
     return prep.uncured
+
+
+def _prepare_missing(cache_dir, preps, progress):
+    """Prepare every packing of ``preps`` [(pkey, PrepareSpec)] missing from the cache,
+    the Monte Carlo of samples sharing a preparation batched (one vmapped run); each is
+    written to its own cache file as soon as it is cured, so a resume skips it."""
+    from .prepare.pipeline import hard_sphere_stage
+
+    todo = [(k, ps) for k, ps in preps if not os.path.exists(_cache_path(cache_dir, k, ps))]
+    if len(todo) < 2:
+        return
+    liquids = hard_sphere_stage([ps for _, ps in todo], progress=progress)
+    for (k, ps), hs in zip(todo, liquids):
+        _cached_packing(cache_dir, k, ps, progress, hard_sphere=hs)
 
 
 def _post(state, ps, ctx, kappas=None):
@@ -253,6 +271,9 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
         for u in remaining:  # one batch per (packing, direction): all its kappa_m > 0
             pkey, ps, km, d, key = u
             groups.setdefault((pkey, ps.seed, d, km == 0), []).append(u)
+        preps = {(u[0], u[1].seed): (u[0], u[1]) for u in remaining}
+        if batched:
+            _prepare_missing(cache, list(preps.values()), progress)
         ndev = jax.local_device_count() if shard else 1
         for (pkey, seed, d, is_zero), us in groups.items():
             ps = us[0][1]

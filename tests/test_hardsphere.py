@@ -12,6 +12,7 @@ from jaxcomposite.prepare.hardsphere import (
     count_overlaps,
     eos_polydisperse,
     hard_sphere_liquid,
+    hard_sphere_liquids,
     pair_correlation,
 )
 from jaxcomposite.prepare.sizes import packing_fraction, sample_diameters
@@ -121,3 +122,50 @@ def test_bmcsl_3d():
     assert dg.n_overlaps == 0 and count_overlaps(pos, D, cell) == 0
     z_ref = eos_polydisperse(phi, D, 3)
     assert abs(dg.z_mean - z_ref) < 0.025 * z_ref + 3 * dg.z_err
+
+
+BATCH_KW = dict(n_sweeps=60, n_equil_sweeps=20, grow_sweeps=20, n_snapshots=2)
+
+
+@pytest.fixture(scope="module")
+def batch_runs():
+    seeds = [3, 4, 5]  # seed 4's box holds a different cell grid: a second group
+    Ds = [sample_diameters(s, 64, 2) for s in seeds]
+    return seeds, Ds, hard_sphere_liquids(seeds, Ds, 0.7, 2, **BATCH_KW)
+
+
+def test_batch_equals_separate_calls(batch_runs):
+    seeds, Ds, batch = batch_runs
+    assert sorted(r[2].batch_size for r in batch) == [1, 2, 2]
+    for seed, D, (pos, cell, dg) in zip(seeds, Ds, batch):
+        p1, c1, d1 = hard_sphere_liquid(seed, D, 0.7, 2, **BATCH_KW)
+        assert d1.batch_size == 1
+        np.testing.assert_array_equal(pos, p1)
+        np.testing.assert_array_equal(cell, c1)
+        np.testing.assert_array_equal(dg.snapshots, d1.snapshots)
+        np.testing.assert_array_equal(dg.fs, d1.fs)
+        np.testing.assert_array_equal(dg.gap_hist, d1.gap_hist)
+        assert (dg.step_size, dg.trial_moves, dg.accept_swap) == (d1.step_size, d1.trial_moves,
+                                                                   d1.accept_swap)
+        assert dg.n_overlaps == 0 and count_overlaps(pos, D, cell) == 0
+        for snap in dg.snapshots:
+            assert count_overlaps(snap, D, cell) == 0
+        assert abs(packing_fraction(D, cell) - 0.7) < 1e-12
+
+
+def test_trajectory_independent_of_verlet_skin(batch_runs):
+    """The skin (and so the list capacity and rebuild times) is a speed knob only."""
+    seeds, Ds, batch = batch_runs
+    p1, _, d1 = hard_sphere_liquid(seeds[0], Ds[0], 0.7, 2, skin=1.0, **BATCH_KW)
+    np.testing.assert_array_equal(p1, batch[0][0])
+    np.testing.assert_array_equal(d1.fs, batch[0][2].fs)
+
+
+def test_batch_bad_input():
+    D = sample_diameters(0, 64, 2)
+    with pytest.raises(ValueError, match="seeds"):
+        hard_sphere_liquids([1, 2], [D], 0.7, 2)
+    with pytest.raises(ValueError, match="phi_eq"):
+        hard_sphere_liquids([1, 2], [D, D], 0.99, 2)
+    with pytest.raises(ValueError, match="growth_alpha"):
+        hard_sphere_liquids([1], [D], 0.7, 2, growth_alpha=1.5)

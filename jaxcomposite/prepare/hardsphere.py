@@ -1,6 +1,7 @@
 """Equilibrium polydisperse hard-disk / hard-sphere liquid by swap Monte Carlo (SPEC §4.1).
 
-Algorithm (kernel in :mod:`jaxcomposite.prepare._hs_moves`, all JAX):
+Algorithm (all JAX; kernel :mod:`._hs_kernel`, batched device-side driver :mod:`._hs_run`,
+host loop :mod:`._hs_host`):
 
 * Moves: uniform displacements in a cube of half-width ``delta`` and swap moves that
   exchange the diameters of two particles (Berthier, Coslovich, Ninarello, Ozawa, PRL 116,
@@ -9,14 +10,18 @@ Algorithm (kernel in :mod:`jaxcomposite.prepare._hs_moves`, all JAX):
   HPMC (Anderson, Irrgang, Glotzer, Comput. Phys. Commun. 197, 235 (2016)): cells of side
   >= D_max, 2^d colours, one trial per active cell at a time, moves leaving the cell
   rejected, swap partners in two active cells of the same colour, random grid offset each
-  pass. See the kernel docstring for the detailed-balance argument.
+  pass; overlap tests over a Verlet list that is rebuilt before any trial round it could
+  miss a contact in. See the kernel docstring for the detailed-balance argument.
 * Reaching phi_eq: the box is fixed at its final size (:func:`cell_for_phi`); particles
   start on a lattice with all diameters scaled by lam0 < 1 and, interleaved with swap-MC
-  passes, all grow together, D_i = lam D_i^target, lam <- lam (1 + alpha h_min / D_max)
-  after each pass (h_min the smallest surface gap, so no overlap can appear; at most a
-  factor 1 + ln(1/lam0)/grow_passes per pass). This is a preparation step
-  (Lubachevsky-Stillinger-like compression without dynamics, not part of the chain). Then ``n_equil_sweeps`` of MC with the step size tuned to the
-  target acceptance, then ``n_sweeps`` of production with the step frozen.
+  passes, each particle grows by a fraction of its own smallest surface gap (no overlap
+  can appear; see :mod:`._hs_run`). A preparation step, not part of the chain. Then
+  ``n_equil_sweeps`` of MC with the step size tuned to the target acceptance, then
+  ``n_sweeps`` of production with the step frozen.
+* Batches: :func:`hard_sphere_liquids` runs several samples of equal N in one jitted,
+  vmapped loop; each sample's result is identical to its own :func:`hard_sphere_liquid`
+  call (same seed): the random stream is counter based per sample and batch-wide
+  decisions (list rebuilds, pair scans) never change a trajectory.
 
 Pressure (compressibility factor) by virtual compression (Eppenga & Frenkel, Mol. Phys.
 52, 1303 (1984)) expressed with the scaled surface gap xi_ij = r_ij / sigma_ij - 1,
@@ -37,14 +42,10 @@ Phys. 53, 471 (1970); Mansoori et al., J. Chem. Phys. 54, 1523 (1971)).
 from __future__ import annotations
 
 import math
-import time
 from typing import NamedTuple
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from ._hs_moves import MCState, run_block
 from ._hs_analysis import (
     compressibility_from_gaps,
     count_overlaps,
@@ -60,6 +61,7 @@ __all__ = [
     "count_overlaps",
     "eos_polydisperse",
     "hard_sphere_liquid",
+    "hard_sphere_liquids",
     "pair_correlation",
 ]
 
@@ -82,17 +84,24 @@ class HSDiagnostics(NamedTuple):
     tau_alpha_sweeps: first time F_s < 1/e (linear interpolation; nan if never).
     n_overlaps: exact overlap count of the final configuration (0).
     trial_moves: all trial moves of the call (growth + equilibration + production).
-    wall_seconds: wall time of the call (includes compilation).
-    moves_per_second: production trial moves per wall second (no compilation).
+    wall_seconds: wall time of the call (includes compilation; shared by a batch).
+    moves_per_second: production trial moves of this sample per wall second of the
+        production (no compilation). In a batch the wall time is shared, so the batch
+        throughput is the sum over its samples.
     z_mean, z_err: mean of ``compressibility`` and its standard error.
     n_grow_sweeps, n_equil_sweeps: sweeps spent growing and equilibrating.
-    n_skipped_passes: passes discarded because a cell exceeded its capacity.
+    n_skipped_passes: passes discarded (always 0: the list-based kernel has no cell
+        capacity; kept for file compatibility).
     gap_hist: (nbins,) production scaled-gap histogram summed over measurements;
     gap_dx: its bin width; n_gap_configs: number of measured configurations.
     snapshots: (n_snapshots, N, d) production configurations (positions ordered like
         ``diameters``), empty if not requested.
-    phase_seconds: wall seconds of (growth incl. compilation, equilibration, production).
+    phase_seconds: wall seconds of (growth, equilibration, production), no compilation;
+        attributed per host segment (a few seconds), shared by a batch.
     moves_per_cpu_second: production trial moves per second of process CPU time.
+    compile_seconds: XLA compilation time of the call.
+    n_list_builds: Verlet-list builds (incl. rebuilds forced by other batch members).
+    batch_size: samples that ran together.
     """
 
     accept_displacement: float
@@ -118,11 +127,12 @@ class HSDiagnostics(NamedTuple):
     snapshots: np.ndarray
     phase_seconds: np.ndarray | None = None
     moves_per_cpu_second: float = float("nan")
+    compile_seconds: float = float("nan")
+    n_list_builds: int = 0
+    batch_size: int = 1
 
 
-# ----------------------------------------------------------------------------- driver
-
-
+# ----------------------------------------------------------------------------- validation
 def _validate(seed, diameters, phi_eq, dim, n_sweeps, swap_fraction):
     d = _check_dim(dim)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or int(seed) < 0:
@@ -147,11 +157,29 @@ def _validate(seed, diameters, phi_eq, dim, n_sweeps, swap_fraction):
     return d, D, p, q, L, n
 
 
-def _lattice(N, d, rng):
-    m = int(math.ceil(N ** (1.0 / d) - 1e-9))
-    g = np.stack(np.meshgrid(*[np.arange(m)] * d, indexing="ij"), -1).reshape(-1, d)
-    g = g[rng.permutation(len(g))[:N]]
-    return (g + 0.5) / m, m
+def _check_options(n_equil_sweeps, grow_sweeps, max_grow_sweeps, growth_alpha, target_accept,
+                   record_every, n_z_blocks, n_snapshots, rounds, nbins, skin):
+    def pos_int(name, v, lo=1):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise ValueError(f"{name}: must be an integer >= {lo}, got {v!r}")
+
+    if n_equil_sweeps is not None:
+        pos_int("n_equil_sweeps", n_equil_sweeps, 0)
+    pos_int("grow_sweeps", grow_sweeps)
+    pos_int("max_grow_sweeps", max_grow_sweeps)
+    if not 0.0 < float(growth_alpha) < 1.0:
+        raise ValueError(f"growth_alpha: must lie in (0, 1), got {growth_alpha!r}")
+    if not 0.0 < float(target_accept) < 1.0:
+        raise ValueError(f"target_accept: must lie in (0, 1), got {target_accept!r}")
+    if record_every is not None:
+        pos_int("record_every", record_every)
+    pos_int("n_z_blocks", n_z_blocks)
+    pos_int("n_snapshots", n_snapshots, 0)
+    if rounds is not None:
+        pos_int("rounds", rounds)
+    pos_int("nbins", nbins, 4)
+    if not (math.isfinite(float(skin)) and float(skin) > 0):
+        raise ValueError(f"skin: must be > 0, got {skin!r}")
 
 
 def _tau(sweeps, fs):
@@ -165,232 +193,88 @@ def _tau(sweeps, fs):
     return float(t0 + (np.exp(-1.0) - f0) * (t1 - t0) / (f1 - f0))
 
 
-def hard_sphere_liquid(
-    seed: int,
-    diameters,
-    phi_eq: float,
-    dim: int,
-    *,
-    n_sweeps: int = 2000,
-    swap_fraction: float = 0.2,
-    progress: bool = False,
-    n_equil_sweeps: int | None = None,
-    grow_sweeps: int = 200,
-    max_grow_sweeps: int = 200_000,
-    growth_alpha: float = 0.5,
-    target_accept: float = 0.35,
-    record_every: int | None = None,
-    n_z_blocks: int = 10,
-    n_snapshots: int = 0,
-    rounds: int | None = None,
-    max_occupancy: int | None = None,
-    nbins: int = 24,
-) -> tuple[np.ndarray, np.ndarray, HSDiagnostics]:
-    """Equilibrium hard-sphere (d=3) / hard-disk (d=2) fluid at packing fraction phi_eq.
-
-    Args:
-        seed: non-negative integer (lattice, JAX PRNG); same seed, same result.
-        diameters: (N,) diameters (e.g. :func:`sample_diameters`; mean 1 is the unit).
-        phi_eq: packing fraction in (0, PHI_EQ_MAX[dim]).
-        dim: 2 or 3.
-        n_sweeps: production sweeps (1 sweep = N trial moves, counted exactly).
+# ----------------------------------------------------------------------------- entry points
+_OPTION_DOC = """
+        n_sweeps: production sweeps (1 sweep = N trial moves; run as a whole number of
+            passes, the moves actually done are counted exactly).
         swap_fraction: probability that a trial is (part of) a swap, in [0, 1).
         progress: tqdm bar on stderr.
         n_equil_sweeps: tuned-step equilibration after growth (default n_sweeps // 2).
         grow_sweeps: fastest growth lam0 -> 1 allowed, in sweeps (more: gentler).
         max_grow_sweeps: give up (RuntimeError) if phi_eq is not reached by then.
-        growth_alpha: fraction of the smallest scaled gap closed per pass (< 1).
+        growth_alpha: fraction of its smallest gap a particle may grow by per pass (< 1).
         target_accept: displacement acceptance targeted while tuning delta.
-        record_every: passes between F_s / MSD records (default ~ n_sweeps / 200).
+        record_every: passes between F_s / MSD records (default ~ production / 200).
         n_z_blocks: blocks over which Z is estimated (``compressibility``).
         n_snapshots: production configurations to keep in the diagnostics.
         rounds: trials per cell per colour per pass (default ~ mean cell occupation).
-        max_occupancy: slots per cell M (default from the occupation statistics).
         nbins: bins of the scaled-gap histogram.
+        skin: Verlet-list skin (units of <D>; speed only, never the result).
+        segment_seconds: wall time of one device call between host checks."""
+
+
+def hard_sphere_liquid(seed: int, diameters, phi_eq: float, dim: int, **options):
+    """Equilibrium hard-sphere (d=3) / hard-disk (d=2) fluid at packing fraction phi_eq.
+
+    Args:
+        seed: non-negative integer (lattice, random stream); same seed, same result.
+        diameters: (N,) diameters (e.g. :func:`sample_diameters`; mean 1 is the unit).
+        phi_eq: packing fraction in (0, PHI_EQ_MAX[dim]).
+        dim: 2 or 3.
+        **options: keyword options of :func:`hard_sphere_liquids` (below).
     Returns:
         positions (N, d) in [0, L)^d with positions[i] carrying diameters[i],
         cell (d, d) = L I with phi = phi_eq, and :class:`HSDiagnostics`.
     Raises:
         ValueError: bad input (before any work).  RuntimeError: phi_eq not reached.
     """
-    d, D, phi, q, L, n = _validate(seed, diameters, phi_eq, dim, n_sweeps, swap_fraction)
-    t_start = time.perf_counter()
-    N = len(D)
-    n_equil = n_sweeps // 2 if n_equil_sweeps is None else int(n_equil_sweeps)
-    mean_occ = N / n**d
-    R = int(rounds) if rounds is not None else max(1, int(round(mean_occ)))
-    M = int(max_occupancy) if max_occupancy is not None else int(math.ceil(mean_occ + 3.0 * math.sqrt(mean_occ))) + 1
-    rng = np.random.default_rng(int(seed))
-    s0, m = _lattice(N, d, rng)
-    lam0 = min(1.0, 0.999 * (L / m) / D.max())
-    perm = rng.permutation(N)  # particle i carries diameter label perm[i]
-    z_ref = eos_polydisperse(phi, D, d)
-    dx = 2.5 / (d * max(z_ref, 1.0)) / nbins
-    Dtab = jnp.asarray(D)
-    st = MCState(
-        s=jnp.asarray(s0), D=jnp.asarray(lam0 * D[perm]), lab=jnp.asarray(perm, jnp.int32),
-        L=jnp.asarray(L, jnp.float64), delta=jnp.asarray(0.1 * L / n, jnp.float64),
-        lam=jnp.asarray(lam0, jnp.float64),
-        rng=jnp.asarray([_seed_word(int(seed)), 0], jnp.uint64), counts=jnp.zeros(5, jnp.int64),
-    )
-    st = jax.device_put(st)
-    kw = dict(n=n, dim=d, M=M, R=R, nbins=nbins)
-    f64 = np.float64
-
-    def block(st, n_pass, grow, adapt, p_swap, lam_rate=0.0, measure=True):
-        return run_block(st, np.int32(n_pass - 1), f64(p_swap), np.bool_(grow), np.bool_(adapt),
-                         f64(lam_rate), f64(target_accept), f64(growth_alpha), f64(dx), Dtab,
-                         np.bool_(measure), **kw)
-
-    def moves(st):
-        c = np.asarray(st.counts)
-        return int(c[0] + c[2])
-
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-        bar = tqdm(total=n_equil + n_sweeps, unit="sweep", desc="hard spheres: grow")
-
-    # 1. growth from the lattice to phi_eq
-    passes_per_sweep = max(1, round(N / max(1, moves_per_pass_estimate(N, n, d, R))))
-    lam_rate = math.log(1.0 / lam0) / max(1, grow_sweeps * passes_per_sweep)  # max growth/pass
-    blk = 20
-    grown = False
-    while moves(st) < max_grow_sweeps * N:
-        st, out = block(st, blk, True, True, q, lam_rate)
-        if int(out.n_overlaps) != 0:
-            raise RuntimeError("hard_sphere_liquid: overlap detected during growth (internal error)")
-        if int(out.n_grown) == N:
-            grown = True
-            break
-    if not grown:
-        raise RuntimeError(
-            f"phi_eq={phi}: growth did not reach the target within max_grow_sweeps="
-            f"{max_grow_sweeps} sweeps (too dense for this N / polydispersity?)"
-        )
-    n_grow = moves(st) / N
-    t_grown = time.perf_counter()
-    # 2. equilibration with step-size tuning
-    if bar is not None:
-        bar.set_description("hard spheres: equilibrate")
-    m0 = moves(st)
-    while moves(st) - m0 < n_equil * N:
-        st, out = block(st, blk, False, True, q, measure=False)
-        if bar is not None:
-            bar.n = min(n_equil, (moves(st) - m0) // N)
-            bar.refresh()
-    n_eq_done = (moves(st) - m0) / N
-    # 3. production with frozen step
-    if bar is not None:
-        bar.set_description("hard spheres: production")
-    delta = float(st.delta)
-    bound = max(1, int(0.4 * L / (R * delta * math.sqrt(d))))  # displacement per block < L/2
-    if record_every is None:
-        record_every = max(1, int(n_sweeps * passes_per_sweep / 200))
-    b = max(1, min(int(record_every), bound))
-    c0 = np.asarray(st.counts).copy()
-    s_prev = np.asarray(st.s)
-    u = np.zeros((N, d))
-    kvec = 2.0 * np.pi / float(D.mean())
-    rec_sweeps, rec_msd, rec_fs, z_hists, snaps = [], [], [], [], []
-    hist_tot = np.zeros(nbins)
-    n_cfg = 0
-    t_prod = time.perf_counter()
-    cpu_prod = time.process_time()
-    target_moves = n_sweeps * N
-    snap_at = set(np.linspace(0, target_moves, n_snapshots + 1)[1:].astype(np.int64)) if n_snapshots else set()
-    snap_marks = sorted(snap_at)
-    z_every = max(1, math.ceil(20 / b))  # a pair scan costs ~2 passes: measure every >= 20
-    i_blk = 0
-    while True:
-        meas = i_blk % z_every == z_every - 1
-        i_blk += 1
-        st, out = block(st, b, False, False, q, measure=meas)
-        s_now = np.asarray(st.s)
-        ds = s_now - s_prev
-        u += (ds - np.round(ds)) * L
-        s_prev = s_now
-        if meas:
-            hist = np.asarray(out.hist)
-            if int(out.n_overlaps) != 0:
-                raise RuntimeError("hard_sphere_liquid: overlap detected (internal error)")
-            hist_tot += hist
-            z_hists.append(hist)
-            n_cfg += 1
-        done = moves(st) - int(c0[0] + c0[2])
-        du = u - u.mean(axis=0)
-        rec_sweeps.append(done / N)
-        rec_msd.append(float(np.mean(np.sum(du * du, axis=1))))
-        rec_fs.append(float(np.mean(np.cos(kvec * du))))
-        while snap_marks and done >= snap_marks[0]:
-            snap_marks.pop(0)
-            snaps.append(_ordered(st, L))
-        if bar is not None:
-            bar.n = min(n_equil + n_sweeps, int(n_equil + done // N))
-            bar.refresh()
-        if done >= target_moves:
-            break
-    jax.block_until_ready(st)
-    t_end = time.perf_counter()
-    cpu_end = time.process_time()
-    if bar is not None:
-        bar.close()
-    c = np.asarray(st.counts) - c0
-    if not z_hists:
-        z_hists = [np.asarray(block(st, 1, False, False, q)[1].hist)]
-        n_cfg = 1
-    zh = np.array_split(np.array(z_hists), max(1, min(n_z_blocks, len(z_hists))))
-    zs = np.array([compressibility_from_gaps(h.sum(0), dx, N, d, len(h)) for h in zh])
-    pos = _ordered(st, L)
-    sweeps_a, fs_a = np.array(rec_sweeps), np.array(rec_fs)
-    total = int(np.asarray(st.counts)[0] + np.asarray(st.counts)[2])
-    diag = HSDiagnostics(
-        accept_displacement=float(c[1] / max(c[0], 1)),
-        accept_swap=float(c[3] / max(c[2], 1)),
-        step_size=delta,
-        compressibility=zs,
-        sweeps=sweeps_a,
-        msd=np.array(rec_msd),
-        fs=fs_a,
-        tau_alpha_sweeps=_tau(sweeps_a, fs_a),
-        n_overlaps=count_overlaps(pos, D, np.eye(d) * L),
-        trial_moves=total,
-        wall_seconds=time.perf_counter() - t_start,
-        moves_per_second=float((c[0] + c[2]) / (t_end - t_prod)),
-        z_mean=float(np.mean(zs)),
-        z_err=float(np.std(zs, ddof=1) / np.sqrt(len(zs))) if len(zs) > 1 else float("nan"),
-        n_grow_sweeps=float(n_grow),
-        n_equil_sweeps=float(n_eq_done),
-        n_skipped_passes=int(np.asarray(st.counts)[4]),
-        gap_hist=hist_tot,
-        gap_dx=float(dx),
-        n_gap_configs=n_cfg,
-        snapshots=np.array(snaps) if snaps else np.zeros((0, N, d)),
-        phase_seconds=np.array([t_grown - t_start, t_prod - t_grown, t_end - t_prod]),
-        moves_per_cpu_second=float((c[0] + c[2]) / max(cpu_end - cpu_prod, 1e-9)),
-    )
-    return pos, np.eye(d) * L, diag
+    return hard_sphere_liquids([seed], [diameters], phi_eq, dim, **options)[0]
 
 
-def _seed_word(seed: int) -> int:
-    """splitmix64 of the seed (host side) as the stream's seed word."""
-    m = (1 << 64) - 1
-    z = (seed * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) & m
-    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & m
-    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & m
-    return z ^ (z >> 31)
+def hard_sphere_liquids(seeds, diameters_batch, phi_eq: float, dim: int, *,
+                        n_sweeps: int = 2000, swap_fraction: float = 0.2,
+                        progress: bool = False, n_equil_sweeps: int | None = None,
+                        grow_sweeps: int = 200, max_grow_sweeps: int = 200_000,
+                        growth_alpha: float = 0.5, target_accept: float = 0.35,
+                        record_every: int | None = None, n_z_blocks: int = 10,
+                        n_snapshots: int = 0, rounds: int | None = None, nbins: int = 24,
+                        skin: float = 0.4, segment_seconds: float = 3.0):
+    """B independent liquids in one jitted, vmapped Monte Carlo loop.
 
+    Samples with equal N and equal cell grid run together (others in further groups);
+    each result equals the one of ``hard_sphere_liquid(seeds[b], diameters_batch[b], ...)``
+    exactly.
 
-def moves_per_pass_estimate(N: int, n: int, d: int, R: int) -> float:
-    """Expected trials per pass: every occupied cell tries R times per pass."""
-    C = n**d
-    return C * (1.0 - math.exp(-N / C)) * R
+    Args:
+        seeds: (B,) non-negative integers.  diameters_batch: B arrays (N_b,).
+        phi_eq, dim: as in :func:`hard_sphere_liquid`, shared.
+    Returns: a list of B tuples (positions, cell, HSDiagnostics).
+    Options:""" + _OPTION_DOC
+    from ._hs_host import run_group, setup_sample
 
-
-def _ordered(st: MCState, L: float) -> np.ndarray:
-    """Real-space positions reordered so that row k carries input diameter k."""
-    s = np.asarray(st.s)
-    lab = np.asarray(st.lab)
-    out = np.empty_like(s)
-    out[lab] = np.mod(s, 1.0) * L
+    seeds = list(seeds)
+    diameters_batch = list(diameters_batch)
+    if len(seeds) == 0 or len(seeds) != len(diameters_batch):
+        raise ValueError(f"seeds: need one seed per diameters array (>= 1), got {len(seeds)} "
+                         f"seeds and {len(diameters_batch)} diameter arrays")
+    _check_options(n_equil_sweeps, grow_sweeps, max_grow_sweeps, growth_alpha, target_accept,
+                   record_every, n_z_blocks, n_snapshots, rounds, nbins, skin)
+    samples = []
+    for seed, dia in zip(seeds, diameters_batch):
+        v = _validate(seed, dia, phi_eq, dim, n_sweeps, swap_fraction)
+        samples.append(setup_sample(int(seed), *v, rounds=rounds, nbins=nbins, skin=float(skin),
+                                    grow_sweeps=grow_sweeps))
+    opts = dict(n_sweeps=int(n_sweeps), swap_fraction=float(swap_fraction), progress=progress,
+                n_equil=int(n_sweeps) // 2 if n_equil_sweeps is None else int(n_equil_sweeps),
+                max_grow_sweeps=int(max_grow_sweeps), growth_alpha=float(growth_alpha),
+                target_accept=float(target_accept), record_every=record_every,
+                n_z_blocks=int(n_z_blocks), n_snapshots=int(n_snapshots), nbins=int(nbins),
+                segment_seconds=float(segment_seconds))
+    groups: dict = {}
+    for b, smp in enumerate(samples):
+        groups.setdefault(smp.key, []).append(b)
+    out: list = [None] * len(samples)
+    for idx in groups.values():
+        for b, res in zip(idx, run_group([samples[b] for b in idx], **opts)):
+            out[b] = res
     return out

@@ -20,7 +20,7 @@ import numpy as np
 from .. import protocols as pr
 from .._state import State, make_state
 from .cure import cure
-from .hardsphere import hard_sphere_liquid
+from .hardsphere import hard_sphere_liquid, hard_sphere_liquids
 from .sizes import cell_for_phi, sample_diameters
 
 PHI_MAX = {2: 0.91, 3: 0.74}  # above close packing of the polydisperse mixture
@@ -105,14 +105,38 @@ def validate(spec: PrepareSpec) -> PrepareSpec:
     return spec
 
 
+def _hs_diag(hs) -> dict:
+    return {f"hs/{k}": np.asarray(v) for k, v in hs._asdict().items()
+            if v is not None and np.ndim(v) <= 1 and not isinstance(v, (list, tuple, dict))}
+
+
+def hard_sphere_stage(specs, progress: bool = False) -> list:
+    """The Monte Carlo stage of several specs: those equal up to the seed run as one
+    batch (:func:`hard_sphere_liquids`; each result equals its own single run).
+    Returns [(positions, diameters, cell, HSDiagnostics)] in the order of ``specs``."""
+    specs = [validate(s) for s in specs]
+    groups: dict = {}
+    for i, s in enumerate(specs):
+        groups.setdefault((s.dim, s.n, s.phi_eq, s.hs_sweeps, s.swap_fraction), []).append(i)
+    out: list = [None] * len(specs)
+    for (dim, n, phi_eq, sweeps, q), idx in groups.items():
+        dias = [sample_diameters(specs[i].seed, n, dim) for i in idx]
+        res = hard_sphere_liquids([specs[i].seed for i in idx], dias, phi_eq, dim,
+                                  n_sweeps=sweeps, swap_fraction=q, progress=progress)
+        for i, dia, (pos, cell, hs) in zip(idx, dias, res):
+            out[i] = (pos, dia, cell, hs)
+    return out
+
+
 def prepare(spec: PrepareSpec, ctx: pr.Context = pr.Context(), progress: bool = False,
             hard_sphere: tuple | None = None) -> Prepared:
     """Run the pipeline for one sample (see module docstring).
 
     Args:
       spec: :class:`PrepareSpec`; ctx: relaxation settings; progress: tqdm bars on stderr.
-      hard_sphere: optional precomputed (positions, diameters, cell) of the liquid at
-        phi_eq (e.g. cached), which skips the Monte Carlo stage.
+      hard_sphere: optional precomputed (positions, diameters, cell[, HSDiagnostics]) of
+        the liquid at phi_eq (cached, or from :func:`hard_sphere_stage`), which skips the
+        Monte Carlo stage (its diagnostics are kept when given).
     """
     spec = validate(spec)
     diag: dict = {}
@@ -122,11 +146,11 @@ def prepare(spec: PrepareSpec, ctx: pr.Context = pr.Context(), progress: bool = 
         pos, cell, hs = hard_sphere_liquid(spec.seed, dia, spec.phi_eq, spec.dim,
                                            n_sweeps=spec.hs_sweeps,
                                            swap_fraction=spec.swap_fraction, progress=progress)
-        for k, v in hs._asdict().items():
-            if v is not None and np.ndim(v) <= 1 and not isinstance(v, (list, tuple, dict)):
-                diag[f"hs/{k}"] = np.asarray(v)
+        diag.update(_hs_diag(hs))
     else:
-        pos, dia, cell = (np.asarray(a, np.float64) for a in hard_sphere)
+        pos, dia, cell = (np.asarray(a, np.float64) for a in hard_sphere[:3])
+        if len(hard_sphere) > 3 and hard_sphere[3] is not None:
+            diag.update(_hs_diag(hard_sphere[3]))
     hs_state = make_state(pos, dia, cell)
     diag["time/hard_sphere"] = time.perf_counter() - t0
     state, nl, hist = pr.compress(hs_state, spec.phi, ctx, dphi_max=spec.dphi_max,

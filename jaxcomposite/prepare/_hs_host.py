@@ -1,0 +1,227 @@
+"""Host side of the hard-sphere Monte Carlo (private; see ``hardsphere.py``): per-sample
+set-up, the segment loop around the jitted driver :func:`._hs_run.run` (one host sync per
+segment of a few seconds: progress, growth limit, list-capacity overflow), and the
+assembly of :class:`HSDiagnostics`."""
+
+from __future__ import annotations
+
+import math
+import time
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _hs_kernel as kr
+from . import _hs_run as hr
+from ._hs_analysis import compressibility_from_gaps, count_overlaps, eos_polydisperse
+
+
+class Sample(NamedTuple):
+    key: tuple  # (N, dim, n, R): samples with equal keys can share a batch
+    seed: int
+    D: np.ndarray  # (N,) target diameters (input order = labels)
+    L: float
+    state: kr.MCState  # unbatched initial state (numpy leaves)
+    prm: tuple  # (skin, r_nl, h_cap, rate, hist_dx, kvec, delta_max)
+    nb: int  # list grid this sample allows
+    mean_nbrs: float  # expected Verlet neighbours per particle at the largest skin
+
+
+def _seed_word(seed: int) -> int:
+    """splitmix64 of the seed (host side) as the stream's seed word."""
+    m = (1 << 64) - 1
+    z = (seed * 0x9E3779B97F4A7C15 + 0x632BE59BD9B4E019) & m
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & m
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & m
+    return z ^ (z >> 31)
+
+
+def moves_per_pass_estimate(N: int, n: int, d: int, R: int) -> float:
+    """Expected trials per pass: every occupied cell tries R times per pass."""
+    C = n**d
+    return C * (1.0 - math.exp(-N / C)) * R
+
+
+def _lattice(N, d, rng):
+    m = int(math.ceil(N ** (1.0 / d) - 1e-9))
+    g = np.stack(np.meshgrid(*[np.arange(m)] * d, indexing="ij"), -1).reshape(-1, d)
+    g = g[rng.permutation(len(g))[:N]]
+    return (g + 0.5) / m, m
+
+
+def setup_sample(seed, d, D, phi, q, L, n, *, rounds, nbins, skin, grow_sweeps) -> Sample:
+    N = len(D)
+    mean_occ = N / n**d
+    R = int(rounds) if rounds is not None else max(1, int(round(mean_occ)))
+    rng = np.random.default_rng(seed)
+    s0, m = _lattice(N, d, rng)
+    dmax = float(D.max())
+    lam0 = min(1.0, 0.999 * (L / m) / dmax)
+    perm = rng.permutation(N)  # particle i carries diameter label perm[i]
+    xi_max = 2.5 / (d * max(eos_polydisperse(phi, D, d), 1.0))
+    # list grid for skins up to 1 <D> (>= 3 cells per side); the smallest skin: at least
+    # twice the histogram range (pair scans then rarely force a rebuild)
+    nb = int(L // min(dmax + 1.0, L / 3.0))
+    sk = min(max(skin, 2.0 * xi_max * dmax), L / nb - dmax)
+    xi_max = min(xi_max, 0.5 * sk / dmax)
+    r_nl = dmax + sk
+    pps = max(1, round(N / max(1.0, moves_per_pass_estimate(N, n, d, R))))
+    rate = math.log(1.0 / lam0) / max(1, grow_sweeps * pps) if lam0 < 1 else 0.0
+    st = kr.MCState(
+        s=s0, D=lam0 * D[perm], lab=perm.astype(np.int32), L=np.float64(L),
+        delta=np.float64(min(0.1 * L / n, 0.5 * (L / nb - dmax) / (4.0 * math.sqrt(d)))), rng=np.array([_seed_word(seed), 0], np.uint64),
+        counts=np.zeros(5, np.int64), nbr=np.zeros((N, 1), np.int32), s_ref=s0,
+        far=np.float64(0.0), skin=np.float64(0.0), u=np.zeros((N, d)),
+        overflow=np.bool_(False))
+    r_top = L / nb  # largest list range the host may choose (skin adapts up to it)
+    vol = math.pi * r_top**2 if d == 2 else 4.0 / 3.0 * math.pi * r_top**3
+    # step cap: < half a cell, and a quarter of the largest skin over sqrt(d) (else the
+    # list is rebuilt every few trials at low density)
+    delta_max = min(0.45 * L / n, (L / nb - dmax) / (4.0 * math.sqrt(d)))
+    return Sample((N, d, n, R), seed, D, float(L), st,
+                  (sk, r_nl, 0.5 * sk, rate, xi_max / nbins, 2.0 * math.pi / float(D.mean()),
+                   delta_max), nb, N / L**d * vol)
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *x: jnp.asarray(np.stack([np.asarray(v) for v in x])),
+                                  *trees)
+
+
+def run_group(samples, *, n_sweeps, swap_fraction, progress, n_equil, max_grow_sweeps,
+              growth_alpha, target_accept, record_every, n_z_blocks, n_snapshots, nbins,
+              segment_seconds):
+    """Run samples sharing a key as one batch; returns [(positions, cell, HSDiagnostics)]."""
+    from .hardsphere import HSDiagnostics, _tau
+
+    t_start = time.perf_counter()
+    N, d, n, R = samples[0].key
+    B = len(samples)
+    mpp = moves_per_pass_estimate(N, n, d, R)
+    n_eq_pass = int(math.ceil(n_equil * N / mpp))
+    n_prod = max(1, int(math.ceil(n_sweeps * N / mpp)))
+    b = int(record_every) if record_every is not None else max(1, n_prod // 200)
+    b = max(b, int(math.ceil(n_prod / 5000)))  # at most 5000 records
+    n_rec = int(math.ceil(n_prod / b))
+    n_prod = n_rec * b
+    z_every = min(n_rec, max(1, int(math.ceil(10 / b))))  # a pair scan costs ~ one pass
+    snap_k = (np.round(np.linspace(n_rec / n_snapshots, n_rec, n_snapshots)).astype(np.int32) - 1
+              if n_snapshots else np.zeros(0, np.int32))
+    nb = min(s.nb for s in samples)
+    Mb = int(math.ceil(N / nb**d + 4.0 * math.sqrt(N / nb**d))) + 2
+    skin_hi = np.array([s.L / nb - float(s.D.max()) for s in samples])
+    if N <= 3**d * Mb:  # all pairs are fewer candidates than the cell stencil
+        nb = 0
+    K = int(math.ceil(1.25 * max(s.mean_nbrs for s in samples))) + 8
+    sc = hr.Sched(*(jnp.asarray(x) for x in (
+        np.float64(swap_fraction), np.float64(target_accept), np.float64(growth_alpha),
+        np.int32(n_eq_pass), np.int32(n_prod), np.int32(b),
+        np.int32(z_every))), jnp.asarray(snap_k))
+    pm = hr.Prm(jnp.asarray(np.stack([s.D for s in samples])),
+                *(jnp.asarray(np.array([s.prm[k] for s in samples])) for k in range(7)))
+    skin_lo = np.array([s.prm[0] for s in samples])
+    dmaxs = np.array([float(s.D.max()) for s in samples])
+    st = _stack([s.state for s in samples])
+    ctl = _stack([hr.init_ctl(N, d, n_rec, nbins, len(snap_k))] * B)
+    static = dict(n=n, R=R, nb=nb, Mb=Mb, K=K, nbins=nbins)
+    t_c = time.perf_counter()
+
+    def compile_(K, Mb, st):
+        st = st._replace(nbr=jnp.zeros((B, N, K), jnp.int32))
+        st = hr.build_all(st, pm.r_nl, pm.skin, nb=nb, Mb=Mb, K=K)
+        fn = partial(hr.run, **dict(static, K=K, Mb=Mb))
+        jax.block_until_ready(fn(st, ctl, pm, sc, np.int32(0)))  # compiles (jit cache)
+        return fn, st
+
+    fn, st = compile_(K, Mb, st)
+    while bool(np.any(np.asarray(st.overflow))):
+        K, Mb = int(K * 1.5) + 1, int(Mb * 1.5) + 1
+        fn, st = compile_(K, Mb, st._replace(overflow=jnp.zeros(B, bool)))
+    compile_s = time.perf_counter() - t_c
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=B * (n_eq_pass + n_prod), unit="pass", desc="hard spheres: grow")
+    phase_s = np.zeros((B, 3))
+    phase_cpu = np.zeros((B, 3))
+    chunk = 20
+    while True:
+        np0 = np.asarray(ctl.npass)
+        t0, c0 = time.perf_counter(), time.process_time()
+        st2, ctl2 = fn(st, ctl, pm, sc, np.int32(chunk))
+        jax.block_until_ready(st2)
+        dt, dc = time.perf_counter() - t0, time.process_time() - c0
+        if bool(np.any(np.asarray(st2.overflow))):  # rerun the segment with more capacity
+            K, Mb = int(K * 1.5) + 1, int(Mb * 1.5) + 1
+            tc = time.perf_counter()
+            fn, st = compile_(K, Mb, st)
+            compile_s += time.perf_counter() - tc
+            continue
+        st, ctl = st2, ctl2
+        frac = (np.asarray(ctl.npass) - np0) / max(chunk, 1)
+        phase_s += dt * frac
+        phase_cpu += dc * frac
+        # skin for the current step size (speed only): ~6 steps between list builds
+        sk = np.clip(6.0 * np.asarray(st.delta) * math.sqrt(d), skin_lo, skin_hi)
+        pm = pm._replace(skin=jnp.asarray(sk), r_nl=jnp.asarray(dmaxs + sk))
+        chunk = int(np.clip(chunk * min(4.0, segment_seconds / max(dt, 1e-3)), 1, 100_000))
+        ph = np.asarray(ctl.phase)
+        if float(np.max(np.asarray(ctl.n_ov))) > 0:
+            raise RuntimeError("hard_sphere_liquid: overlap detected (internal error)")
+        grow_moves = np.asarray(st.counts[:, 0] + st.counts[:, 2])
+        late = (ph == 0) & (grow_moves >= max_grow_sweeps * N)
+        if np.any(late):
+            s_late = [samples[i].seed for i in np.nonzero(late)[0]]
+            raise RuntimeError(
+                f"phi_eq: growth did not reach the target within max_grow_sweeps="
+                f"{max_grow_sweeps} sweeps (seeds {s_late}; too dense for this N / polydispersity?)")
+        if bar is not None:
+            tp = np.asarray(ctl.t)
+            bar.n = int(np.sum(np.where(ph == 1, tp, 0) + np.where(ph >= 2, n_eq_pass, 0)
+                               + np.where(ph == 2, tp, 0) + np.where(ph == 3, n_prod, 0)))
+            bar.set_description(f"hard spheres: {int(np.sum(ph == 0))} growing, "
+                                f"{int(np.sum(ph == 3))}/{B} done")
+            bar.refresh()
+        if np.all(ph == 3):
+            break
+    if bar is not None:
+        bar.close()
+    wall = time.perf_counter() - t_start
+    stn = jax.tree_util.tree_map(np.asarray, st)
+    cn = jax.tree_util.tree_map(np.asarray, ctl)
+    zrows = np.arange(n_rec)[(np.arange(n_rec) + 1) % z_every == 0]
+    out = []
+    for i, smp in enumerate(samples):
+        cell = np.eye(d) * smp.L
+        pos = np.empty((N, d))
+        pos[stn.lab[i]] = np.mod(stn.s[i], 1.0) * smp.L
+        cp = stn.counts[i] - cn.c0[i]
+        ce = cn.eq_counts[i]
+        total = int(stn.counts[i][0] + stn.counts[i][2])
+        z_h = cn.hist[i][zrows]
+        zh = np.array_split(z_h, max(1, min(n_z_blocks, len(z_h))))
+        dx = smp.prm[4]
+        zs = np.array([compressibility_from_gaps(h.sum(0), dx, N, d, len(h)) for h in zh])
+        sw, fs = cn.sweeps[i], cn.fs[i]
+        prod_moves = int(cp[0] + cp[2])
+        diag = HSDiagnostics(
+            accept_displacement=float(cp[1] / max(cp[0], 1)),
+            accept_swap=float(cp[3] / max(cp[2], 1)),
+            step_size=float(stn.delta[i]), compressibility=zs, sweeps=sw, msd=cn.msd[i], fs=fs,
+            tau_alpha_sweeps=_tau(sw, fs), n_overlaps=count_overlaps(pos, smp.D, cell),
+            trial_moves=total, wall_seconds=wall,
+            moves_per_second=float(prod_moves / max(phase_s[i, 2], 1e-9)),
+            z_mean=float(np.mean(zs)),
+            z_err=float(np.std(zs, ddof=1) / np.sqrt(len(zs))) if len(zs) > 1 else float("nan"),
+            n_grow_sweeps=float(total - prod_moves - int(ce[0] + ce[2])) / N,
+            n_equil_sweeps=float(ce[0] + ce[2]) / N, n_skipped_passes=0,
+            gap_hist=z_h.sum(0), gap_dx=float(dx), n_gap_configs=len(z_h),
+            snapshots=cn.snaps[i] if len(snap_k) else np.zeros((0, N, d)),
+            phase_seconds=phase_s[i].copy(),
+            moves_per_cpu_second=float(prod_moves / max(phase_cpu[i, 2], 1e-9)),
+            compile_seconds=compile_s, n_list_builds=int(stn.counts[i][4]), batch_size=B)
+        out.append((pos, cell, diag))
+    return out
