@@ -19,7 +19,7 @@ from . import neighbors as nb
 from ._state import State
 from .cell import deform, simple_shear
 from .protocols import CURVE_KEYS, EXTRA_KEYS, Context, _split
-from .schedule import Refine, log_schedule, walk
+from .schedule import Refine, check_strains, walk
 from .relax import relax_core
 from .response import response
 
@@ -122,9 +122,7 @@ def shear_curves(states: State, strains=None, direction: int = 1, ctx: Context =
     save_at = set(int(i) for i in save_at)
     if direction not in (1, -1):
         raise ValueError(f"direction: must be +1 or -1, got {direction}")
-    strains = log_schedule() if strains is None else np.asarray(strains, np.float64)
-    if strains.ndim != 1 or np.any(np.diff(strains) <= 0) or strains[0] < 0:
-        raise ValueError("strains: must be a 1-D strictly increasing schedule >= 0")
+    strains = check_strains(strains)
     refine = refine.check()
     B, n, d = states.positions.shape
     use_nl = n > ctx.dense_max

@@ -30,7 +30,7 @@ from ._state import State
 from .cell import deform, packing_fraction, pure_shear as pure_shear_F, simple_shear
 from .relax import RelaxParams, relax_core
 from .response import response
-from .schedule import Refine, log_schedule, walk
+from .schedule import Refine, check_strains, log_schedule, walk
 
 CURVE_KEYS = ("strain", "tau", "pressure", "G", "z_nr", "n_rattlers", "energy", "U_na2",
               "mean_force")
@@ -229,9 +229,7 @@ def shear_curve(state: State, strains=None, direction: int = 1, ctx: Context = C
     """
     if direction not in (1, -1):
         raise ValueError(f"direction: must be +1 or -1, got {direction}")
-    strains = log_schedule() if strains is None else np.asarray(strains, np.float64)
-    if strains.ndim != 1 or np.any(np.diff(strains) <= 0) or strains[0] < 0:
-        raise ValueError("strains: must be a 1-D strictly increasing schedule >= 0")
+    strains = check_strains(strains)
     refine = refine.check()
     d = state.positions.shape[-1]
     nl = init_pairs(state, ctx) if nl is None else nl

@@ -36,6 +36,14 @@ def log_schedule(g_min: float = 1e-6, g_max: float = 0.3, n: int = 60) -> np.nda
     return np.concatenate([[0.0], np.geomspace(g_min, g_max, int(n))])
 
 
+def check_strains(strains) -> np.ndarray:
+    """``strains`` as a float64 array, or ValueError unless 1-D, strictly increasing, >= 0."""
+    strains = log_schedule() if strains is None else np.asarray(strains, np.float64)
+    if strains.ndim != 1 or np.any(np.diff(strains) <= 0) or strains[0] < 0:
+        raise ValueError("strains: must be a 1-D strictly increasing schedule >= 0")
+    return strains
+
+
 class Refine(NamedTuple):
     """Schedule refinement settings (``depth = 0``: none, the schedule as given).
 
