@@ -27,13 +27,13 @@ from jaxcomposite.prepare.hardsphere import count_overlaps, eos_polydisperse, ha
 from jaxcomposite.prepare.sizes import sample_diameters
 
 
-def run(dim, n, phi, B, n_sweeps, n_equil, seed0=0):
+def run(dim, n, phi, B, n_sweeps, n_equil, seed0=0, grow_sweeps=None):
     seeds = list(range(seed0, seed0 + B))
     Ds = [sample_diameters(s, n, dim) for s in seeds]
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     res = hard_sphere_liquids(seeds, Ds, phi, dim, n_sweeps=n_sweeps, n_equil_sweeps=n_equil,
-                              grow_sweeps=50)
+                              grow_sweeps=grow_sweeps)
     wall = time.perf_counter() - t0
     for D, (pos, cell, dg) in zip(Ds, res):
         assert dg.n_overlaps == 0 and count_overlaps(pos, D, cell) == 0
@@ -47,7 +47,7 @@ def throughput(quick, rows):
     for dim, n, phi in cases:
         for B in (1, 8):
             sweeps = int(np.clip(4e7 / (n * B), 50, 3000)) // (10 if quick else 1)
-            _, dgs, wall, load = run(dim, n, phi, B, sweeps, 20)
+            _, dgs, wall, load = run(dim, n, phi, B, sweeps, 20, grow_sweeps=50)
             rate = sum(d.moves_per_second for d in dgs)
             rows.append(dict(
                 dim=dim, n=n, phi=phi, B=B, production_sweeps=float(dgs[0].sweeps[-1]),

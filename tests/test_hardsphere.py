@@ -169,3 +169,18 @@ def test_batch_bad_input():
         hard_sphere_liquids([1, 2], [D, D], 0.99, 2)
     with pytest.raises(ValueError, match="growth_alpha"):
         hard_sphere_liquids([1], [D], 0.7, 2, growth_alpha=1.5)
+
+
+def test_dense_growth_default_reaches_phi_eq_and_fast_growth_stalls_clearly():
+    """Dense phi_eq (2D 0.84, above random close packing of a fast compression): the
+    default growth schedule reaches it overlap-free; a too-fast growth stalls and the error
+    names the parameter and the phi it reached (it never returns a stuck packing)."""
+    from jaxcomposite.prepare.hardsphere import auto_grow_sweeps
+
+    assert auto_grow_sweeps(0.84, 2) > 10 * auto_grow_sweeps(0.75, 2)
+    D = sample_diameters(3, 128, 2)
+    pos, cell, dg = hard_sphere_liquid(3, D, 0.84, 2, n_sweeps=200, n_equil_sweeps=50)
+    assert abs(packing_fraction(D, cell) - 0.84) < 1e-12
+    assert dg.n_overlaps == 0 and count_overlaps(pos, D, cell) == 0
+    with pytest.raises(RuntimeError, match=r"max_grow_sweeps=3000 .*stopped at phi = 0\.8"):
+        hard_sphere_liquid(3, D, 0.84, 2, n_sweeps=50, grow_sweeps=20, max_grow_sweeps=3000)

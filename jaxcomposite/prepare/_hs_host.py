@@ -174,10 +174,16 @@ def run_group(samples, *, n_sweeps, swap_fraction, progress, n_equil, max_grow_s
         grow_moves = np.asarray(st.counts[:, 0] + st.counts[:, 2])
         late = (ph == 0) & (grow_moves >= max_grow_sweeps * N)
         if np.any(late):
-            s_late = [samples[i].seed for i in np.nonzero(late)[0]]
+            idx = np.nonzero(late)[0]
+            s_late = [samples[i].seed for i in idx]
+            Dn, Dt = np.asarray(st.D), np.asarray(pm.Dt)
+            vf = math.pi / 4 if d == 2 else math.pi / 6
+            reached = [float(vf * np.sum(Dn[i] ** d) / samples[i].L ** d) for i in idx]
             raise RuntimeError(
                 f"phi_eq: growth did not reach the target within max_grow_sweeps="
-                f"{max_grow_sweeps} sweeps (seeds {s_late}; too dense for this N / polydispersity?)")
+                f"{max_grow_sweeps} sweeps (seeds {s_late} stopped at phi = "
+                f"{', '.join(f'{x:.4f}' for x in reached)}; too dense for this N / "
+                f"polydispersity, or grow_sweeps too small for this phi_eq)")
         if bar is not None:
             tp = np.asarray(ctl.t)
             bar.n = int(np.sum(np.where(ph == 1, tp, 0) + np.where(ph >= 2, n_eq_pass, 0)

@@ -165,8 +165,10 @@ def _check_options(n_equil_sweeps, grow_sweeps, max_grow_sweeps, growth_alpha, t
 
     if n_equil_sweeps is not None:
         pos_int("n_equil_sweeps", n_equil_sweeps, 0)
-    pos_int("grow_sweeps", grow_sweeps)
-    pos_int("max_grow_sweeps", max_grow_sweeps)
+    if grow_sweeps is not None:
+        pos_int("grow_sweeps", grow_sweeps)
+    if max_grow_sweeps is not None:
+        pos_int("max_grow_sweeps", max_grow_sweeps)
     if not 0.0 < float(growth_alpha) < 1.0:
         raise ValueError(f"growth_alpha: must lie in (0, 1), got {growth_alpha!r}")
     if not 0.0 < float(target_accept) < 1.0:
@@ -180,6 +182,24 @@ def _check_options(n_equil_sweeps, grow_sweeps, max_grow_sweeps, growth_alpha, t
     pos_int("nbins", nbins, 4)
     if not (math.isfinite(float(skin)) and float(skin) > 0):
         raise ValueError(f"skin: must be > 0, got {skin!r}")
+
+
+#: phi_eq / phi_rcp above which growth must slow down, and the e-folding of its duration
+#: (phi_rcp ~ 0.84 in 2D, ~ 0.66 in 3D for P(D) ~ D^-d on a 0.45 size ratio)
+_RCP = {2: 0.84, 3: 0.66}
+
+
+def auto_grow_sweeps(phi_eq: float, dim: int) -> int:
+    """Default growth duration: 200 sweeps x exp((phi_eq/phi_rcp - 0.893) / 0.024), >= 200.
+
+    2D: 200 up to phi_eq = 0.75, ~2400 at 0.80, ~18000 at 0.84, ~50000 at 0.86. Chosen from
+    measured stalls (2D, N = 256, seed 1): 200 sweeps stall at phi = 0.837 on the way to
+    0.84 and 5000 at 0.849 on the way to 0.86, while 2000 (0.84) and 20000 (0.86) reach it;
+    the default keeps a factor ~2.5-9 of margin. The cost is small against equilibration at
+    those densities (tau_alpha ~ 1e5 sweeps at 0.84).
+    """
+    x = float(phi_eq) / _RCP[int(dim)]
+    return int(max(200, math.ceil(200.0 * math.exp((x - 0.893) / 0.024))))
 
 
 def _tau(sweeps, fs):
@@ -200,8 +220,11 @@ _OPTION_DOC = """
         swap_fraction: probability that a trial is (part of) a swap, in [0, 1).
         progress: tqdm bar on stderr.
         n_equil_sweeps: tuned-step equilibration after growth (default n_sweeps // 2).
-        grow_sweeps: fastest growth lam0 -> 1 allowed, in sweeps (more: gentler).
-        max_grow_sweeps: give up (RuntimeError) if phi_eq is not reached by then.
+        grow_sweeps: fastest growth lam0 -> 1 allowed, in sweeps (more: gentler). Default
+            :func:`auto_grow_sweeps` (phi_eq): a fast growth jams the liquid before phi_eq
+            (measured 2D N = 256: 200 sweeps stall at 0.837 < 0.84, 5000 at 0.849 < 0.86).
+        max_grow_sweeps: give up (RuntimeError) if phi_eq is not reached by then (default
+            max(200000, 20 grow_sweeps)).
         growth_alpha: fraction of its smallest gap a particle may grow by per pass (< 1).
         target_accept: displacement acceptance targeted while tuning delta.
         record_every: passes between F_s / MSD records (default ~ production / 200).
@@ -234,7 +257,7 @@ def hard_sphere_liquid(seed: int, diameters, phi_eq: float, dim: int, **options)
 def hard_sphere_liquids(seeds, diameters_batch, phi_eq: float, dim: int, *,
                         n_sweeps: int = 2000, swap_fraction: float = 0.2,
                         progress: bool = False, n_equil_sweeps: int | None = None,
-                        grow_sweeps: int = 200, max_grow_sweeps: int = 200_000,
+                        grow_sweeps: int | None = None, max_grow_sweeps: int | None = None,
                         growth_alpha: float = 0.5, target_accept: float = 0.35,
                         record_every: int | None = None, n_z_blocks: int = 10,
                         n_snapshots: int = 0, rounds: int | None = None, nbins: int = 24,
@@ -259,6 +282,10 @@ def hard_sphere_liquids(seeds, diameters_batch, phi_eq: float, dim: int, *,
                          f"seeds and {len(diameters_batch)} diameter arrays")
     _check_options(n_equil_sweeps, grow_sweeps, max_grow_sweeps, growth_alpha, target_accept,
                    record_every, n_z_blocks, n_snapshots, rounds, nbins, skin)
+    if grow_sweeps is None:
+        grow_sweeps = auto_grow_sweeps(phi_eq, dim) if dim in _RCP else 200
+    if max_grow_sweeps is None:
+        max_grow_sweeps = max(200_000, 20 * int(grow_sweeps))
     samples = []
     for seed, dia in zip(seeds, diameters_batch):
         v = _validate(seed, dia, phi_eq, dim, n_sweeps, swap_fraction)
