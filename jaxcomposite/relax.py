@@ -18,10 +18,13 @@ Algorithm (each stage a ``lax.while_loop``, so it jits and vmaps):
    its step applied as given; its state is created here with float64 dt/alpha (jax-md's
    ``init`` stores them in the smallest dtype that holds the literal, e.g. float16). FIRE
    runs until mean_F <= newton_rtol * f_s (the basin is found), or convergence.
-2. Newton polish: solve H d = F with the assembled Hessian (:mod:`jaxcomposite.linsolve`,
-   dense or block-Jacobi CG), step R + d, accept if mean_F decreased (otherwise halve, up to
-   4 times; if still no decrease go back to FIRE with a 10x tighter switch). Near a
-   minimum Newton converges quadratically, so 2-4 steps take 1e-7 to 1e-16 relative.
+2. Newton polish, damped (Levenberg-Marquardt): solve (H + mu s) d = F with the assembled
+   Hessian (:mod:`jaxcomposite.linsolve`, dense or block-Jacobi CG), step R + d, accept if
+   the energy decreased (or, at round-off level, mean_F did); a rejected trial raises the
+   damping mu (10x), an accepted one lowers it; once mu > 1 the stage gives up and FIRE
+   takes over with a 10x tighter switch. Near a minimum Newton converges quadratically;
+   along a shear path of Hertz contacts with small overlaps it is first linear (the
+   contact stiffness ~ overlap^(1/2) changes within one step), ~5-10 steps per 1e-4 strain.
 
 The neighbour list (if any) is checked against its skin at every FIRE iteration and
 Newton step and rebuilt on device; a capacity overflow stops the loop, and the host
@@ -67,7 +70,7 @@ class RelaxParams(NamedTuple):
     dt_max: float = 1.0
     newton: bool = True
     newton_rtol: float = 1e-3
-    newton_max: int = 20
+    newton_max: int = 40
     solver: str = "auto"
     u_floor: float = 1e-20  # per particle, particles only (no springs)
     u_floor_springs: float = 1e-30  # per particle, with springs
@@ -223,52 +226,51 @@ def _relax_core(state: State, nl, p: RelaxParams):
         return fire.position, fire, nl_, it2, ev, ns, rb, switch, fs, tol
 
     def newton_stage(c):
+        """Levenberg-Marquardt damped Newton steps (Nocedal & Wright, ch. 10.3 / 4).
+
+        Each trial solves (Q H Q + mu s Q) d = F (s: mean diagonal of H, mu >= 0 relative
+        damping, 0 = plain Newton), caps max_i |d_i| at ``newton_max_step`` <D>, and is
+        accepted if the energy drops beyond round-off (U' < U - slack), or - at round-off
+        level, where energies no longer resolve progress - if U' <= U + slack and mean_F
+        drops. Accepted: mu /= 10 (to 0 below 1e-9). Rejected: R kept, mu = max(10 mu,
+        1e-6). Near a plastic event (indefinite H) the shift makes the step a descent
+        step instead of one towards a saddle; a stage ends (FIRE takes over) once mu > 1.
+        """
         R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
 
         def cond(cc):
-            R, nl_, ns_local, ok, mf = cc
+            R, nl_, ns_local, ok, mf, mu = cc
             return ok & (mf > tol) & (ns_local < p.newton_max) & ~overflow_(nl_)
 
         def body(cc):
-            R, nl_, k, ok, mf = cc
+            R, nl_, k, ok, mf, mu = cc
             pr = pairs_(nl_)
             b = hs.bonds(state, pr, positions=R)
             F = hs.bond_forces(b, n)
-            act = jnp.trace(hs.diagonal_blocks(b, n), axis1=-2, axis2=-1) > 0
-            delta, _ = linsolve.solve(b, F, act, method=p.solver, rtol=1e-12)
+            tr = jnp.trace(hs.diagonal_blocks(b, n), axis1=-2, axis2=-1)
+            act = tr > 0
+            s = jnp.sum(jnp.where(act, tr, 0.0)) / (d * jnp.maximum(jnp.sum(act), 1).astype(tr.dtype))
+            delta, _ = linsolve.solve(b, F, act, method=p.solver, rtol=1e-12, shift=mu * s)
 
             # Trust region: no particle moves more than max_step <D> in one Newton step.
             dmax = jnp.max(jnp.linalg.norm(delta, axis=-1))
             delta = delta * jnp.minimum(1.0, p.newton_max_step / jnp.maximum(dmax, 1e-300))
+            delta = jnp.where(jnp.isfinite(delta), delta, 0.0)
             u0 = energy(state, pr, positions=R)
             slack = 1e-12 * jnp.abs(u0) + 1e-300
-
-            def try_step(s):
-                Rn = R + s * delta
-                ok = energy(state, pr, positions=Rn) <= u0 + slack
-                mfn = mean_max(force_fn(Rn, pr))[0]
-                return Rn, jnp.where(ok, mfn, jnp.inf)
-
-            def ls_cond(lc):
-                s, Rn, mfn, j = lc
-                return (mfn >= mf) & (j < 5)
-
-            def ls_body(lc):
-                s, Rn, mfn, j = lc
-                s = 0.5 * s
-                Rn, mfn = try_step(s)
-                return s, Rn, mfn, j + 1
-
-            Rn, mfn = try_step(1.0)
-            s, Rn, mfn, j = jax.lax.while_loop(ls_cond, ls_body, (1.0, Rn, mfn, 0))
-            good = mfn < mf
+            Rn = R + delta
+            un = energy(state, pr, positions=Rn)
+            mfn = mean_max(force_fn(Rn, pr))[0]
+            good = (un < u0 - slack) | ((un <= u0 + slack) & (mfn < mf))
             R = jnp.where(good, Rn, R)
+            mu = jnp.where(good, jnp.where(mu < 1e-8, 0.0, 0.1 * mu), jnp.maximum(10.0 * mu, 1e-6))
             nl2, _ = maybe_update(nl_, R, 0)
-            return R, nl2, k + 1, good, jnp.where(good, mfn, mf)
+            return R, nl2, k + 1, mu <= 1.0, jnp.where(good, mfn, mf), mu
 
         mf0, _ = mean_max(force_fn(R, pairs_(nl_)))
-        R, nl_, k, ok, mf = jax.lax.while_loop(cond, body, (R, nl_, 0, jnp.asarray(True), mf0))
-        ev = ev + 6 * k
+        cc0 = (R, nl_, 0, jnp.asarray(True), mf0, jnp.zeros((), jnp.float64))
+        R, nl_, k, ok, mf, mu = jax.lax.while_loop(cond, body, cc0)
+        ev = ev + 3 * k
         # If Newton stalled, demand FIRE get 10x closer before trying again.
         switch = jnp.where(ok | (mf <= tol), switch, switch * 0.1)
         return R, fire, nl_, it, ev, ns + k, rb, switch, fs, tol
