@@ -18,11 +18,12 @@ Algorithm (each stage a ``lax.while_loop``, so it jits and vmaps):
    its step applied as given; its state is created here with float64 dt/alpha (jax-md's
    ``init`` stores them in the smallest dtype that holds the literal, e.g. float16). FIRE
    runs until mean_F <= newton_rtol * f_s (the basin is found), or convergence.
-2. Newton polish, damped (Levenberg-Marquardt): solve (H + mu s) d = F with the assembled
-   Hessian (:mod:`jaxcomposite.linsolve`, dense or block-Jacobi CG), step R + d, accept if
-   the energy decreased (or, at round-off level, mean_F did); a rejected trial raises the
-   damping mu (10x), an accepted one lowers it; once mu > 1 the stage gives up and FIRE
-   takes over with a 10x tighter switch. Near a minimum Newton converges quadratically;
+2. Newton polish: solve (H + mu s) d = F with the assembled Hessian
+   (:mod:`jaxcomposite.linsolve`, dense or block-Jacobi CG; mu = 0 unless damping was
+   needed), backtracking Armijo line search on the energy along d (or, at round-off level,
+   on mean_F); a failed trial raises the Levenberg-Marquardt damping mu (10x), an accepted
+   one lowers it; once mu > 1 the stage gives up and FIRE takes over with a 10x tighter
+   switch. Near a minimum Newton converges quadratically;
    along a shear path of Hertz contacts with small overlaps it is first linear (the
    contact stiffness ~ overlap^(1/2) changes within one step), ~5-10 steps per 1e-4 strain.
 
@@ -226,24 +227,28 @@ def _relax_core(state: State, nl, p: RelaxParams):
         return fire.position, fire, nl_, it2, ev, ns, rb, switch, fs, tol
 
     def newton_stage(c):
-        """Levenberg-Marquardt damped Newton steps (Nocedal & Wright, ch. 10.3 / 4).
+        """Damped Newton steps with a backtracking line search (Nocedal & Wright, ch. 3, 10).
 
-        Each trial solves (Q H Q + mu s Q) d = F (s: mean diagonal of H, mu >= 0 relative
-        damping, 0 = plain Newton), caps max_i |d_i| at ``newton_max_step`` <D>, and is
-        accepted if the energy drops beyond round-off (U' < U - slack), or - at round-off
-        level, where energies no longer resolve progress - if U' <= U + slack and mean_F
-        drops. Accepted: mu /= 10 (to 0 below 1e-9). Rejected: R kept, mu = max(10 mu,
-        1e-6). Near a plastic event (indefinite H) the shift makes the step a descent
-        step instead of one towards a saddle; a stage ends (FIRE takes over) once mu > 1.
+        Each trial solves (Q H Q + mu s Q) d = F (s: mean diagonal of H; mu >= 0 the
+        relative Levenberg-Marquardt damping, 0 = plain Newton) and caps max_i |d_i| at
+        ``newton_max_step`` <D>. If d is a descent direction (F.d > 0), the step t d,
+        t = 1, 1/2, ..., 1/128 (energy evaluations only, no new solve), is accepted at the
+        first t with Armijo decrease U(R + t d) <= U - 1e-4 t F.d beyond round-off
+        (slack 1e-12 |U|), or - at round-off level, where energies no longer resolve
+        progress - with |dU| <= slack and a smaller mean_F. Accepted: mu /= 10 (0 below
+        1e-9). No descent direction (H indefinite past a plastic event) or no acceptable t:
+        R kept, mu = max(10 mu, 1e-6). The stage ends (FIRE takes over) once mu > 1.
+        Along the soft modes of a weak network (eigenvalues ~ kappa_m) the line search
+        keeps Newton's direction, where damping alone would turn it into steepest descent.
         """
         R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
 
         def cond(cc):
-            R, nl_, ns_local, ok, mf, mu = cc
+            R, nl_, ns_local, ok, mf, mu, nev = cc
             return ok & (mf > tol) & (ns_local < p.newton_max) & ~overflow_(nl_)
 
         def body(cc):
-            R, nl_, k, ok, mf, mu = cc
+            R, nl_, k, ok, mf, mu, nev = cc
             pr = pairs_(nl_)
             b = hs.bonds(state, pr, positions=R)
             F = hs.bond_forces(b, n)
@@ -251,26 +256,41 @@ def _relax_core(state: State, nl, p: RelaxParams):
             act = tr > 0
             s = jnp.sum(jnp.where(act, tr, 0.0)) / (d * jnp.maximum(jnp.sum(act), 1).astype(tr.dtype))
             delta, _ = linsolve.solve(b, F, act, method=p.solver, rtol=1e-12, shift=mu * s)
-
-            # Trust region: no particle moves more than max_step <D> in one Newton step.
+            delta = jnp.where(jnp.isfinite(delta), delta, 0.0)
             dmax = jnp.max(jnp.linalg.norm(delta, axis=-1))
             delta = delta * jnp.minimum(1.0, p.newton_max_step / jnp.maximum(dmax, 1e-300))
-            delta = jnp.where(jnp.isfinite(delta), delta, 0.0)
+            pred = jnp.vdot(F, delta)  # first-order decrease of U along delta
             u0 = energy(state, pr, positions=R)
             slack = 1e-12 * jnp.abs(u0) + 1e-300
-            Rn = R + delta
-            un = energy(state, pr, positions=Rn)
-            mfn = mean_max(force_fn(Rn, pr))[0]
-            good = (un < u0 - slack) | ((un <= u0 + slack) & (mfn < mf))
+
+            def trial(t):
+                Rn = R + t * delta
+                un = energy(state, pr, positions=Rn)
+                mfn = mean_max(force_fn(Rn, pr))[0]
+                good = (((un <= u0 - 1e-4 * t * pred) & (un < u0 - slack))
+                        | ((jnp.abs(un - u0) <= slack) & (mfn < mf)))
+                return Rn, mfn, good
+
+            def ls_cond(lc):
+                t, Rn, mfn, good, j = lc
+                return ~good & (j < 8) & (pred > 0)
+
+            def ls_body(lc):
+                t, Rn, mfn, good, j = lc
+                Rn, mfn, good = trial(t)
+                return 0.5 * t, Rn, mfn, good, j + 1
+
+            lc0 = (jnp.ones((), jnp.float64), R, mf, jnp.asarray(False), 0)
+            _, Rn, mfn, good, j = jax.lax.while_loop(ls_cond, ls_body, lc0)
             R = jnp.where(good, Rn, R)
             mu = jnp.where(good, jnp.where(mu < 1e-8, 0.0, 0.1 * mu), jnp.maximum(10.0 * mu, 1e-6))
             nl2, _ = maybe_update(nl_, R, 0)
-            return R, nl2, k + 1, mu <= 1.0, jnp.where(good, mfn, mf), mu
+            return R, nl2, k + 1, mu <= 1.0, jnp.where(good, mfn, mf), mu, nev + 2 + j
 
         mf0, _ = mean_max(force_fn(R, pairs_(nl_)))
-        cc0 = (R, nl_, 0, jnp.asarray(True), mf0, jnp.zeros((), jnp.float64))
-        R, nl_, k, ok, mf, mu = jax.lax.while_loop(cond, body, cc0)
-        ev = ev + 3 * k
+        cc0 = (R, nl_, 0, jnp.asarray(True), mf0, jnp.zeros((), jnp.float64), 0)
+        R, nl_, k, ok, mf, mu, nev = jax.lax.while_loop(cond, body, cc0)
+        ev = ev + nev
         # If Newton stalled, demand FIRE get 10x closer before trying again.
         switch = jnp.where(ok | (mf <= tol), switch, switch * 0.1)
         return R, fire, nl_, it, ev, ns + k, rb, switch, fs, tol

@@ -1,0 +1,100 @@
+"""Relaxation cost along whole quasi-static shear curves of cured packings (the hard case).
+
+    python benchmarks/bench_shear_path.py [--n 512] [--kappa 1e-6 1e-7] [--points 30]
+
+A shear curve is a sequence of small affine steps (at most dgamma_max = 2e-3, log-spaced
+schedule points from 1e-5 to 0.1) each followed by a relaxation to the package's tolerance
+(min(5e-13, 1e-9 f_s)); near jamming the steps cross contact changes and plastic events,
+where Newton's quadratic model fails and the minimiser must recover. Packings (2D, seed
+2): hard-sphere liquid at phi_eq = 0.84 (4000 sweeps), compressed to phi = 0.874 (jammed
+at this N) and decompressed to phi = 0.866 (unjammed: p = 0 at kappa_m = 0), cured with
+kappa_m. Per curve: wall time (warm; the first curve includes compilation, reported
+separately), total FIRE iterations and Newton trials over all steps, the worst step, and
+the number of schedule points not converged. Writes benchmarks/results/shear_path.{md,json}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+import _common as C
+import jaxcomposite as jc
+from jaxcomposite import protocols
+from jaxcomposite.prepare import PrepareSpec, prepare
+
+
+def packing(n, phi, seed=2):
+    def make():
+        p = prepare(PrepareSpec(dim=2, n=n, phi_eq=0.84, phi=0.874, seed=seed, hs_sweeps=4000))
+        s = p.uncured
+        if phi != 0.874:
+            s, _, _ = protocols.compress(s, phi)
+        return s
+
+    return C._cached(f"shear_path_n{n}_phi{phi}_s{seed}", make)
+
+
+def curve(state, kappa, strains, max_iter):
+    c = jc.cure(state, kappa)
+    ctx = protocols.Context(params=jc.RelaxParams(max_iter=max_iter))
+    t0 = time.perf_counter()
+    rows = protocols.shear_curve(c, strains, 1, ctx)
+    rows = rows[0] if isinstance(rows, tuple) else rows
+    wall = time.perf_counter() - t0
+    it = np.asarray(rows["iterations"], float)
+    ns = np.asarray(rows["newton_steps"], float)
+    conv = np.asarray(rows["converged"], float)
+    return dict(wall_s=wall, points=len(it), fire_iterations=float(it.sum()),
+                newton_trials=float(ns.sum()), worst_fire=float(it.max()),
+                worst_newton=float(ns.max()), not_converged=int(np.sum(conv < 0.5)),
+                max_mean_force=float(np.max(rows["mean_force"])),
+                z_nr_first=float(rows["z_nr"][0]), z_nr_last=float(rows["z_nr"][-1]))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=512)
+    ap.add_argument("--kappa", type=float, nargs="*", default=[1e-6, 1e-7])
+    ap.add_argument("--phi", type=float, nargs="*", default=[0.874, 0.866])
+    ap.add_argument("--points", type=int, default=30)
+    ap.add_argument("--max-iter", type=int, default=20000)
+    a = ap.parse_args()
+    strains = np.geomspace(1e-5, 0.1, a.points)
+    rows = []
+    for phi in a.phi:
+        s = packing(a.n, phi)
+        m = jc.measure(s)
+        first = True
+        for k in a.kappa:
+            r = curve(s, k, strains, a.max_iter)
+            if first:  # compile once per packing, then time warm
+                r_c = r
+                r = curve(s, k, strains, a.max_iter)
+                r["first_call_s"] = r_c["wall_s"]
+                first = False
+            r.update(n=a.n, phi=phi, kappa_m=k, p0=m["pressure"], z0=m["z_nr"],
+                     load=os.getloadavg()[0])
+            rows.append(r)
+            print(r, flush=True)
+    cols = [("n", "N"), ("phi", "phi"), ("p0", "p (kappa 0)"), ("kappa_m", "kappa_m"),
+            ("points", "points"), ("wall_s", "wall s"), ("fire_iterations", "FIRE it."),
+            ("newton_trials", "Newton trials"), ("worst_fire", "worst FIRE"),
+            ("worst_newton", "worst Newton"), ("not_converged", "not conv."),
+            ("z_nr_last", "z_nr at 0.1"), ("load", "load")]
+    cmd = "python benchmarks/bench_shear_path.py " + " ".join(
+        [f"--n {a.n}", "--kappa " + " ".join(map(str, a.kappa)),
+         "--phi " + " ".join(map(str, a.phi)), f"--points {a.points}", f"--max-iter {a.max_iter}"])
+    md = ["# Relaxation along shear curves (cured packings, 2D)", "", f"Command: `{cmd}` "
+          f"({time.strftime('%Y-%m-%d %H:%M')}, 2 shared CPU cores).", "",
+          "Totals over all strain steps of one curve (schedule 1e-5..0.1, steps <= 2e-3). "
+          "Minimiser: damped (Levenberg-Marquardt) Newton first, normalised FIRE where it "
+          "stalls (package default).", "", C.md_table(rows, cols)]
+    C.write_results("shear_path", {"rows": rows, "command": cmd}, "\n".join(md), False)
+
+
+if __name__ == "__main__":
+    main()
