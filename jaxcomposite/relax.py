@@ -237,7 +237,8 @@ def _relax_core(state: State, nl, p: RelaxParams):
         (slack 1e-12 |U|), or - at round-off level, where energies no longer resolve
         progress - with |dU| <= slack and a smaller mean_F. Accepted: mu /= 10 (0 below
         1e-9). No descent direction (H indefinite past a plastic event) or no acceptable t:
-        R kept, mu = max(10 mu, 1e-6). The stage ends (FIRE takes over) once mu > 1.
+        R kept, mu = max(10 mu, 1e-6). The stage ends (FIRE takes over) once mu > 1, or at
+        the first failed trial while mean_F > switch f_s (far from the minimum).
         Along the soft modes of a weak network (eigenvalues ~ kappa_m) the line search
         keeps Newton's direction, where damping alone would turn it into steepest descent.
         """
@@ -285,7 +286,12 @@ def _relax_core(state: State, nl, p: RelaxParams):
             R = jnp.where(good, Rn, R)
             mu = jnp.where(good, jnp.where(mu < 1e-8, 0.0, 0.1 * mu), jnp.maximum(10.0 * mu, 1e-6))
             nl2, _ = maybe_update(nl_, R, 0)
-            return R, nl2, k + 1, mu <= 1.0, jnp.where(good, mfn, mf), mu, nev + 2 + j
+            # Far from the minimum (mean_F > switch f_s) a failed trial means the quadratic
+            # model is poor (a rearrangement is under way): FIRE is cheaper there than a
+            # sequence of damped solves. Close to it, damping is tried first.
+            far = mf > switch * fs
+            cont = (mu <= 1.0) & (good | ~far)
+            return R, nl2, k + 1, cont, jnp.where(good, mfn, mf), mu, nev + 2 + j
 
         mf0, _ = mean_max(force_fn(R, pairs_(nl_)))
         cc0 = (R, nl_, 0, jnp.asarray(True), mf0, jnp.zeros((), jnp.float64), 0)

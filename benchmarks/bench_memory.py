@@ -1,0 +1,186 @@
+"""Structural memory of the preparation (2D): phi_J(phi_eq), Gamma_SJ(phi_eq), unjammed fraction.
+
+    python benchmarks/bench_memory.py [--n 128 256] [--phi-eq 0.80 0.82 0.84 0.86]
+        [--samples 6] [--hs-sweeps 20000] [--phi-sj 0.880] [--phi-test 0.885]
+
+For every N, phi_eq and sample (seeds 0..samples-1): the equilibrium hard-sphere liquid at
+phi_eq (swap Monte Carlo, ``hs_sweeps`` production sweeps after the default growth and
+equilibration; the samples of one (N, phi_eq) run as one vmapped batch), switched to
+Hertz and then
+
+* phi_J: quasi-static compression from phi_eq in steps of 2e-3, the first jammed step
+  bisected 8 times (:func:`jaxcomposite.jamming.jamming_density`; jammed = p > 1e-10 and
+  z_nr at the isostatic count);
+* Gamma_SJ at phi = ``phi_sj`` (if phi_J > phi_sj; else 0: jammed at rest): compression to
+  phi_sj, then quasi-static simple shear in +x and -x in steps of 2e-3 up to 0.5, the first
+  jammed step bisected 8 times (:func:`jaxcomposite.jamming.shear_jamming_strain`);
+* unjammed at ``phi_test`` (the paper's 0.885): phi_J > phi_test along the same
+  compression path (the packing compressed to phi_test carries no stress).
+
+Every finished sample is appended to benchmarks/results/work/memory_rows.jsonl at once
+(an interrupted run resumes and loses nothing); the summary goes to
+benchmarks/results/memory.{md,json} and the figure to memory.png (phi_J vs phi_eq with
+the sample scatter per N; Gamma_SJ vs phi_eq at phi_sj; unjammed fraction at phi_test).
+Reference: paper, Methods and Extended Data (history-dependent shear jamming).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+import _common as C
+import jaxcomposite as jc
+from jaxcomposite import jamming, protocols
+from jaxcomposite.prepare.hardsphere import hard_sphere_liquids
+from jaxcomposite.prepare.sizes import sample_diameters
+
+WORK = C.RESULTS / "work"
+
+
+def key(r):
+    return (int(r["n"]), float(r["phi_eq"]), int(r["seed"]), int(r["hs_sweeps"]))
+
+
+def measure_sample(pos, dia, cell, phi_sj, phi_test):
+    s = jc.make_state(pos, dia, cell)
+    t0 = time.perf_counter()
+    jp = jamming.jamming_density(s, dphi=2e-3, n_bisect=8)
+    out = dict(phi_J=float(jp.value), phi_J_bracket=[float(x) for x in jp.bracket],
+               unjammed_at_test=bool(jp.value > phi_test), t_phiJ=time.perf_counter() - t0)
+    gs = {}
+    if np.isfinite(jp.value) and jp.value > phi_sj:
+        s2, _, h = protocols.compress(s, phi_sj)
+        for direction, name in ((1, "R"), (-1, "L")):
+            g = jamming.shear_jamming_strain(s2, direction, dgamma=2e-3, gamma_max=0.5,
+                                             n_bisect=8)
+            gs[name] = abs(float(g.value))
+    else:
+        gs = {"R": 0.0, "L": 0.0}
+    out.update(gamma_SJ_R=gs["R"], gamma_SJ_L=gs["L"], t_total=time.perf_counter() - t0)
+    return out
+
+
+def run(a, rows_path):
+    done = {}
+    if rows_path.exists():
+        for line in rows_path.read_text().splitlines():
+            if line.strip():
+                r = json.loads(line)
+                done[key(r)] = r
+    for n in a.n:
+        for pe in a.phi_eq:
+            seeds = [s for s in range(a.samples)
+                     if (n, pe, s, a.hs_sweeps) not in done]
+            if not seeds:
+                continue
+            dias = [sample_diameters(s, n, 2) for s in seeds]
+            t0 = time.perf_counter()
+            hs = hard_sphere_liquids(seeds, dias, pe, 2, n_sweeps=a.hs_sweeps)
+            t_hs = (time.perf_counter() - t0) / len(seeds)
+            for s, dia, (pos, cell, dg) in zip(seeds, dias, hs):
+                r = dict(n=n, phi_eq=pe, seed=s, hs_sweeps=a.hs_sweeps, phi_sj=a.phi_sj,
+                         phi_test=a.phi_test, t_hs=t_hs, Z=dg.z_mean, Z_err=dg.z_err,
+                         tau_alpha=dg.tau_alpha_sweeps, fs_end=float(dg.fs[-1]),
+                         grow_sweeps=dg.n_grow_sweeps)
+                r.update(measure_sample(pos, dia, cell, a.phi_sj, a.phi_test))
+                done[key(r)] = r
+                with open(rows_path, "a") as f:
+                    f.write(json.dumps(r, default=float) + "\n")
+                print(r, flush=True)
+    return [r for r in done.values() if r["n"] in a.n and r["phi_eq"] in a.phi_eq
+            and r["hs_sweeps"] == a.hs_sweeps and r["seed"] < a.samples]
+
+
+def summarise(rows):
+    out = []
+    for n in sorted({r["n"] for r in rows}):
+        for pe in sorted({r["phi_eq"] for r in rows}):
+            g = [r for r in rows if r["n"] == n and r["phi_eq"] == pe]
+            if not g:
+                continue
+            pj = np.array([r["phi_J"] for r in g])
+            gsj = np.array([[r["gamma_SJ_R"], r["gamma_SJ_L"]] for r in g]).ravel()
+            unj = np.array([r["unjammed_at_test"] for r in g], float)
+            se = lambda x: float(np.std(x, ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+            out.append(dict(n=n, phi_eq=pe, samples=len(g), phi_J=float(np.mean(pj)),
+                            phi_J_se=se(pj), phi_J_min=float(pj.min()), phi_J_max=float(pj.max()),
+                            gamma_SJ=float(np.mean(gsj)), gamma_SJ_se=se(gsj),
+                            unjammed_frac=float(unj.mean()),
+                            Z=float(np.mean([r["Z"] for r in g])),
+                            fs_end=float(np.mean([r["fs_end"] for r in g])),
+                            t_sample=float(np.mean([r["t_total"] + r["t_hs"] for r in g]))))
+    return out
+
+
+def figure(rows, summ, a, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    for i, n in enumerate(sorted({r["n"] for r in rows})):
+        g = [r for r in rows if r["n"] == n]
+        s = [x for x in summ if x["n"] == n]
+        dx = 0.002 * (i - 0.5)
+        ax[0].plot([r["phi_eq"] + dx for r in g], [r["phi_J"] for r in g], ".", alpha=0.5,
+                   color=f"C{i}")
+        ax[0].errorbar([x["phi_eq"] + dx for x in s], [x["phi_J"] for x in s],
+                       [x["phi_J_se"] for x in s], marker="o", color=f"C{i}", label=f"N={n}")
+        ax[1].errorbar([x["phi_eq"] + dx for x in s], [x["gamma_SJ"] for x in s],
+                       [x["gamma_SJ_se"] for x in s], marker="s", color=f"C{i}", label=f"N={n}")
+        ax[2].plot([x["phi_eq"] for x in s], [x["unjammed_frac"] for x in s], "o-",
+                   color=f"C{i}", label=f"N={n}")
+    ax[0].axhline(a.phi_test, ls=":", c="k", lw=0.8)
+    ax[0].set(xlabel=r"$\phi_{eq}$", ylabel=r"$\phi_J$", title="jamming density (dots: samples)")
+    ax[1].set(xlabel=r"$\phi_{eq}$", ylabel=r"$\Gamma_{SJ}$ (R and L)",
+              title=rf"shear jamming at $\phi$ = {a.phi_sj}")
+    ax[2].set(xlabel=r"$\phi_{eq}$", ylabel="fraction unjammed", ylim=(-0.05, 1.05),
+              title=rf"unjammed at $\phi$ = {a.phi_test}")
+    for x in ax:
+        x.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, nargs="*", default=[128, 256])
+    ap.add_argument("--phi-eq", type=float, nargs="*", default=[0.80, 0.82, 0.84, 0.86])
+    ap.add_argument("--samples", type=int, default=6)
+    ap.add_argument("--hs-sweeps", type=int, default=20000)
+    ap.add_argument("--phi-sj", type=float, default=0.880)
+    ap.add_argument("--phi-test", type=float, default=0.885)
+    a = ap.parse_args()
+    WORK.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    rows = run(a, WORK / "memory_rows.jsonl")
+    summ = summarise(rows)
+    cmd = ("python benchmarks/bench_memory.py --n " + " ".join(map(str, a.n)) + " --phi-eq "
+           + " ".join(map(str, a.phi_eq)) + f" --samples {a.samples} --hs-sweeps {a.hs_sweeps}"
+           f" --phi-sj {a.phi_sj} --phi-test {a.phi_test}")
+    cols = [("n", "N"), ("phi_eq", "phi_eq"), ("samples", "samples"), ("phi_J", "phi_J"),
+            ("phi_J_se", "SE"), ("phi_J_min", "min"), ("phi_J_max", "max"),
+            ("gamma_SJ", f"Gamma_SJ @ {a.phi_sj}"), ("gamma_SJ_se", "SE"),
+            ("unjammed_frac", f"unjammed @ {a.phi_test}"), ("Z", "Z (HS)"),
+            ("fs_end", "F_s end"), ("t_sample", "s / sample")]
+    md = ["# Structural memory of the preparation (2D)", "",
+          f"Command: `{cmd}` ({time.strftime('%Y-%m-%d %H:%M')}, 2 shared CPU cores, "
+          f"{time.perf_counter() - t0:.0f} s this call).", "",
+          "Gamma_SJ: mean over samples and both shear directions (0 = jammed at rest). "
+          "F_s end: self-intermediate scattering at the end of the hard-sphere production "
+          "(near 1: the liquid did not decorrelate within hs_sweeps; the memory then is "
+          "of the growth protocol as much as of phi_eq).", "", C.md_table(summ, cols), "",
+          "![memory](memory.png)"]
+    figure(rows, summ, a, C.RESULTS / "memory.png")
+    C.write_results("memory", {"summary": summ, "rows": rows, "command": cmd}, "\n".join(md),
+                    False)
+
+
+if __name__ == "__main__":
+    main()
