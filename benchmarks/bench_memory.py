@@ -8,12 +8,12 @@ phi_eq (swap Monte Carlo, ``hs_sweeps`` production sweeps after the default grow
 equilibration; the samples of one (N, phi_eq) run as one vmapped batch), switched to
 Hertz and then
 
-* phi_J: quasi-static compression from phi_eq in steps of 2e-3, the first jammed step
-  bisected 8 times (:func:`jaxcomposite.jamming.jamming_density`; jammed = p > 1e-10 and
+* phi_J: quasi-static compression from phi_eq in steps of ``dphi`` (2e-3), the first
+  jammed step bisected ``n_bisect`` (6) times (:func:`jaxcomposite.jamming.jamming_density`; jammed = p > 1e-10 and
   z_nr at the isostatic count);
 * Gamma_SJ at phi = ``phi_sj`` (if phi_J > phi_sj; else 0: jammed at rest): compression to
-  phi_sj, then quasi-static simple shear in +x and -x in steps of 2e-3 up to 0.5, the first
-  jammed step bisected 8 times (:func:`jaxcomposite.jamming.shear_jamming_strain`);
+  phi_sj, then quasi-static simple shear in +x and -x in steps of ``dgamma`` (2e-3) up to
+  0.5, the first jammed step bisected ``n_bisect`` times (:func:`jaxcomposite.jamming.shear_jamming_strain`);
 * unjammed at ``phi_test`` (the paper's 0.885): phi_J > phi_test along the same
   compression path (the packing compressed to phi_test carries no stress).
 
@@ -46,18 +46,18 @@ def key(r):
     return (int(r["n"]), float(r["phi_eq"]), int(r["seed"]), int(r["hs_sweeps"]))
 
 
-def measure_sample(pos, dia, cell, phi_sj, phi_test):
+def measure_sample(pos, dia, cell, phi_sj, phi_test, dphi=2e-3, dgamma=2e-3, n_bisect=6):
     s = jc.make_state(pos, dia, cell)
     t0 = time.perf_counter()
-    jp = jamming.jamming_density(s, dphi=2e-3, n_bisect=8)
+    jp = jamming.jamming_density(s, dphi=dphi, n_bisect=n_bisect)
     out = dict(phi_J=float(jp.value), phi_J_bracket=[float(x) for x in jp.bracket],
                unjammed_at_test=bool(jp.value > phi_test), t_phiJ=time.perf_counter() - t0)
     gs = {}
     if np.isfinite(jp.value) and jp.value > phi_sj:
         s2, _, h = protocols.compress(s, phi_sj)
         for direction, name in ((1, "R"), (-1, "L")):
-            g = jamming.shear_jamming_strain(s2, direction, dgamma=2e-3, gamma_max=0.5,
-                                             n_bisect=8)
+            g = jamming.shear_jamming_strain(s2, direction, dgamma=dgamma, gamma_max=0.5,
+                                             n_bisect=n_bisect)
             gs[name] = abs(float(g.value))
     else:
         gs = {"R": 0.0, "L": 0.0}
@@ -87,7 +87,8 @@ def run(a, rows_path):
                          phi_test=a.phi_test, t_hs=t_hs, Z=dg.z_mean, Z_err=dg.z_err,
                          tau_alpha=dg.tau_alpha_sweeps, fs_end=float(dg.fs[-1]),
                          grow_sweeps=dg.n_grow_sweeps)
-                r.update(measure_sample(pos, dia, cell, a.phi_sj, a.phi_test))
+                r.update(measure_sample(pos, dia, cell, a.phi_sj, a.phi_test, a.dphi,
+                                        a.dgamma, a.n_bisect))
                 done[key(r)] = r
                 with open(rows_path, "a") as f:
                     f.write(json.dumps(r, default=float) + "\n")
@@ -156,6 +157,9 @@ def main():
     ap.add_argument("--hs-sweeps", type=int, default=20000)
     ap.add_argument("--phi-sj", type=float, default=0.880)
     ap.add_argument("--phi-test", type=float, default=0.885)
+    ap.add_argument("--dphi", type=float, default=2e-3, help="coarse compression step")
+    ap.add_argument("--dgamma", type=float, default=2e-3, help="coarse shear step")
+    ap.add_argument("--n-bisect", type=int, default=6)
     a = ap.parse_args()
     WORK.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -163,7 +167,8 @@ def main():
     summ = summarise(rows)
     cmd = ("python benchmarks/bench_memory.py --n " + " ".join(map(str, a.n)) + " --phi-eq "
            + " ".join(map(str, a.phi_eq)) + f" --samples {a.samples} --hs-sweeps {a.hs_sweeps}"
-           f" --phi-sj {a.phi_sj} --phi-test {a.phi_test}")
+           f" --phi-sj {a.phi_sj} --phi-test {a.phi_test} --dphi {a.dphi} --dgamma {a.dgamma}"
+           f" --n-bisect {a.n_bisect}")
     cols = [("n", "N"), ("phi_eq", "phi_eq"), ("samples", "samples"), ("phi_J", "phi_J"),
             ("phi_J_se", "SE"), ("phi_J_min", "min"), ("phi_J_max", "max"),
             ("gamma_SJ", f"Gamma_SJ @ {a.phi_sj}"), ("gamma_SJ_se", "SE"),
