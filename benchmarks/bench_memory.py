@@ -80,9 +80,26 @@ def run(a, rows_path):
                 continue
             dias = [sample_diameters(s, n, 2) for s in seeds]
             t0 = time.perf_counter()
-            hs = hard_sphere_liquids(seeds, dias, pe, 2, n_sweeps=a.hs_sweeps)
+            try:
+                hs = hard_sphere_liquids(seeds, dias, pe, 2, n_sweeps=a.hs_sweeps)
+            except RuntimeError:  # a sample whose growth stalls: run the others alone
+                hs = []
+                for s, dia in zip(seeds, dias):
+                    try:
+                        hs += hard_sphere_liquids([s], [dia], pe, 2, n_sweeps=a.hs_sweeps)
+                    except RuntimeError as e:
+                        hs.append(None)
+                        r = dict(n=n, phi_eq=pe, seed=s, hs_sweeps=a.hs_sweeps,
+                                 growth_failed=str(e))
+                        done[key(r)] = r
+                        with open(rows_path, "a") as f:
+                            f.write(json.dumps(r) + "\n")
+                        print(r, flush=True)
             t_hs = (time.perf_counter() - t0) / len(seeds)
-            for s, dia, (pos, cell, dg) in zip(seeds, dias, hs):
+            for s, dia, res in zip(seeds, dias, hs):
+                if res is None:
+                    continue
+                pos, cell, dg = res
                 r = dict(n=n, phi_eq=pe, seed=s, hs_sweeps=a.hs_sweeps, phi_sj=a.phi_sj,
                          phi_test=a.phi_test, t_hs=t_hs, Z=dg.z_mean, Z_err=dg.z_err,
                          tau_alpha=dg.tau_alpha_sweeps, fs_end=float(dg.fs[-1]),
@@ -99,16 +116,20 @@ def run(a, rows_path):
 
 def summarise(rows):
     out = []
+    failed = [r for r in rows if "growth_failed" in r]
+    rows = [r for r in rows if "growth_failed" not in r]
     for n in sorted({r["n"] for r in rows}):
         for pe in sorted({r["phi_eq"] for r in rows}):
             g = [r for r in rows if r["n"] == n and r["phi_eq"] == pe]
+            nf = sum(1 for r in failed if r["n"] == n and r["phi_eq"] == pe)
             if not g:
                 continue
             pj = np.array([r["phi_J"] for r in g])
             gsj = np.array([[r["gamma_SJ_R"], r["gamma_SJ_L"]] for r in g]).ravel()
             unj = np.array([r["unjammed_at_test"] for r in g], float)
             se = lambda x: float(np.std(x, ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
-            out.append(dict(n=n, phi_eq=pe, samples=len(g), phi_J=float(np.mean(pj)),
+            out.append(dict(n=n, phi_eq=pe, samples=len(g), growth_failed=nf,
+                            phi_J=float(np.mean(pj)),
                             phi_J_se=se(pj), phi_J_min=float(pj.min()), phi_J_max=float(pj.max()),
                             gamma_SJ=float(np.mean(gsj)), gamma_SJ_se=se(gsj),
                             unjammed_frac=float(unj.mean()),
@@ -119,6 +140,7 @@ def summarise(rows):
 
 
 def figure(rows, summ, a, path):
+    rows = [r for r in rows if "growth_failed" not in r]
     import matplotlib
 
     matplotlib.use("Agg")
@@ -169,7 +191,8 @@ def main():
            + " ".join(map(str, a.phi_eq)) + f" --samples {a.samples} --hs-sweeps {a.hs_sweeps}"
            f" --phi-sj {a.phi_sj} --phi-test {a.phi_test} --dphi {a.dphi} --dgamma {a.dgamma}"
            f" --n-bisect {a.n_bisect}")
-    cols = [("n", "N"), ("phi_eq", "phi_eq"), ("samples", "samples"), ("phi_J", "phi_J"),
+    cols = [("n", "N"), ("phi_eq", "phi_eq"), ("samples", "samples"),
+            ("growth_failed", "growth stalled"), ("phi_J", "phi_J"),
             ("phi_J_se", "SE"), ("phi_J_min", "min"), ("phi_J_max", "max"),
             ("gamma_SJ", f"Gamma_SJ @ {a.phi_sj}"), ("gamma_SJ_se", "SE"),
             ("unjammed_frac", f"unjammed @ {a.phi_test}"), ("Z", "Z (HS)"),
@@ -177,6 +200,7 @@ def main():
     md = ["# Structural memory of the preparation (2D)", "",
           f"Command: `{cmd}` ({time.strftime('%Y-%m-%d %H:%M')}, 2 shared CPU cores, "
           f"{time.perf_counter() - t0:.0f} s this call).", "",
+          "growth stalled: samples whose hard-sphere growth jammed before phi_eq (excluded). "
           "Gamma_SJ: mean over samples and both shear directions (0 = jammed at rest). "
           "F_s end: self-intermediate scattering at the end of the hard-sphere production "
           "(near 1: the liquid did not decorrelate within hs_sweeps; the memory then is "

@@ -18,14 +18,10 @@ Algorithm (each stage a ``lax.while_loop``, so it jits and vmaps):
    its step applied as given; its state is created here with float64 dt/alpha (jax-md's
    ``init`` stores them in the smallest dtype that holds the literal, e.g. float16). FIRE
    runs until mean_F <= newton_rtol * f_s (the basin is found), or convergence.
-2. Newton polish: solve (H + mu s) d = F with the assembled Hessian
-   (:mod:`jaxcomposite.linsolve`, dense or block-Jacobi CG; mu = 0 unless damping was
-   needed), backtracking Armijo line search on the energy along d (or, at round-off level,
-   on mean_F); a failed trial raises the Levenberg-Marquardt damping mu (10x), an accepted
-   one lowers it; once mu > 1 the stage gives up and FIRE takes over with a 10x tighter
-   switch. Near a minimum Newton converges quadratically;
-   along a shear path of Hertz contacts with small overlaps it is first linear (the
-   contact stiffness ~ overlap^(1/2) changes within one step), ~5-10 steps per 1e-4 strain.
+2. Newton polish: solve H d = F with the assembled Hessian (:mod:`jaxcomposite.linsolve`,
+   dense or block-Jacobi CG), step R + d, accept if mean_F decreased (otherwise halve, up to
+   4 times; if still no decrease go back to FIRE with a 10x tighter switch). Near a
+   minimum Newton converges quadratically, so 2-4 steps take 1e-7 to 1e-16 relative.
 
 The neighbour list (if any) is checked against its skin at every FIRE iteration and
 Newton step and rebuilt on device; a capacity overflow stops the loop, and the host
@@ -71,7 +67,7 @@ class RelaxParams(NamedTuple):
     dt_max: float = 1.0
     newton: bool = True
     newton_rtol: float = 1e-3
-    newton_max: int = 40
+    newton_max: int = 20
     solver: str = "auto"
     u_floor: float = 1e-20  # per particle, particles only (no springs)
     u_floor_springs: float = 1e-30  # per particle, with springs
@@ -227,76 +223,52 @@ def _relax_core(state: State, nl, p: RelaxParams):
         return fire.position, fire, nl_, it2, ev, ns, rb, switch, fs, tol
 
     def newton_stage(c):
-        """Damped Newton steps with a backtracking line search (Nocedal & Wright, ch. 3, 10).
-
-        Each trial solves (Q H Q + mu s Q) d = F (s: mean diagonal of H; mu >= 0 the
-        relative Levenberg-Marquardt damping, 0 = plain Newton) and caps max_i |d_i| at
-        ``newton_max_step`` <D>. If d is a descent direction (F.d > 0), the step t d,
-        t = 1, 1/2, ..., 1/128 (energy evaluations only, no new solve), is accepted at the
-        first t with Armijo decrease U(R + t d) <= U - 1e-4 t F.d beyond round-off
-        (slack 1e-12 |U|), or - at round-off level, where energies no longer resolve
-        progress - with |dU| <= slack and a smaller mean_F. Accepted: mu /= 10 (0 below
-        1e-9). No descent direction (H indefinite past a plastic event) or no acceptable t:
-        R kept, mu = max(10 mu, 1e-6). The stage ends (FIRE takes over) once mu > 1, or at
-        the first failed trial while mean_F > switch f_s (far from the minimum).
-        Along the soft modes of a weak network (eigenvalues ~ kappa_m) the line search
-        keeps Newton's direction, where damping alone would turn it into steepest descent.
-        """
         R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
 
         def cond(cc):
-            R, nl_, ns_local, ok, mf, mu, nev = cc
+            R, nl_, ns_local, ok, mf = cc
             return ok & (mf > tol) & (ns_local < p.newton_max) & ~overflow_(nl_)
 
         def body(cc):
-            R, nl_, k, ok, mf, mu, nev = cc
+            R, nl_, k, ok, mf = cc
             pr = pairs_(nl_)
             b = hs.bonds(state, pr, positions=R)
             F = hs.bond_forces(b, n)
-            tr = jnp.trace(hs.diagonal_blocks(b, n), axis1=-2, axis2=-1)
-            act = tr > 0
-            s = jnp.sum(jnp.where(act, tr, 0.0)) / (d * jnp.maximum(jnp.sum(act), 1).astype(tr.dtype))
-            delta, _ = linsolve.solve(b, F, act, method=p.solver, rtol=1e-12, shift=mu * s)
-            delta = jnp.where(jnp.isfinite(delta), delta, 0.0)
+            act = jnp.trace(hs.diagonal_blocks(b, n), axis1=-2, axis2=-1) > 0
+            delta, _ = linsolve.solve(b, F, act, method=p.solver, rtol=1e-12)
+
+            # Trust region: no particle moves more than max_step <D> in one Newton step.
             dmax = jnp.max(jnp.linalg.norm(delta, axis=-1))
             delta = delta * jnp.minimum(1.0, p.newton_max_step / jnp.maximum(dmax, 1e-300))
-            pred = jnp.vdot(F, delta)  # first-order decrease of U along delta
             u0 = energy(state, pr, positions=R)
             slack = 1e-12 * jnp.abs(u0) + 1e-300
 
-            def trial(t):
-                Rn = R + t * delta
-                un = energy(state, pr, positions=Rn)
+            def try_step(s):
+                Rn = R + s * delta
+                ok = energy(state, pr, positions=Rn) <= u0 + slack
                 mfn = mean_max(force_fn(Rn, pr))[0]
-                good = (((un <= u0 - 1e-4 * t * pred) & (un < u0 - slack))
-                        | ((jnp.abs(un - u0) <= slack) & (mfn < mf)))
-                return Rn, mfn, good
+                return Rn, jnp.where(ok, mfn, jnp.inf)
 
             def ls_cond(lc):
-                t, Rn, mfn, good, j = lc
-                return ~good & (j < 8) & (pred > 0)
+                s, Rn, mfn, j = lc
+                return (mfn >= mf) & (j < 5)
 
             def ls_body(lc):
-                t, Rn, mfn, good, j = lc
-                Rn, mfn, good = trial(t)
-                return 0.5 * t, Rn, mfn, good, j + 1
+                s, Rn, mfn, j = lc
+                s = 0.5 * s
+                Rn, mfn = try_step(s)
+                return s, Rn, mfn, j + 1
 
-            lc0 = (jnp.ones((), jnp.float64), R, mf, jnp.asarray(False), 0)
-            _, Rn, mfn, good, j = jax.lax.while_loop(ls_cond, ls_body, lc0)
+            Rn, mfn = try_step(1.0)
+            s, Rn, mfn, j = jax.lax.while_loop(ls_cond, ls_body, (1.0, Rn, mfn, 0))
+            good = mfn < mf
             R = jnp.where(good, Rn, R)
-            mu = jnp.where(good, jnp.where(mu < 1e-8, 0.0, 0.1 * mu), jnp.maximum(10.0 * mu, 1e-6))
             nl2, _ = maybe_update(nl_, R, 0)
-            # Far from the minimum (mean_F > switch f_s) a failed trial means the quadratic
-            # model is poor (a rearrangement is under way): FIRE is cheaper there than a
-            # sequence of damped solves. Close to it, damping is tried first.
-            far = mf > switch * fs
-            cont = (mu <= 1.0) & (good | ~far)
-            return R, nl2, k + 1, cont, jnp.where(good, mfn, mf), mu, nev + 2 + j
+            return R, nl2, k + 1, good, jnp.where(good, mfn, mf)
 
         mf0, _ = mean_max(force_fn(R, pairs_(nl_)))
-        cc0 = (R, nl_, 0, jnp.asarray(True), mf0, jnp.zeros((), jnp.float64), 0)
-        R, nl_, k, ok, mf, mu, nev = jax.lax.while_loop(cond, body, cc0)
-        ev = ev + nev
+        R, nl_, k, ok, mf = jax.lax.while_loop(cond, body, (R, nl_, 0, jnp.asarray(True), mf0))
+        ev = ev + 6 * k
         # If Newton stalled, demand FIRE get 10x closer before trying again.
         switch = jnp.where(ok | (mf <= tol), switch, switch * 0.1)
         return R, fire, nl_, it, ev, ns + k, rb, switch, fs, tol
