@@ -17,7 +17,7 @@ relative criterion ``min(5e-13, 1e-9 f_s)`` (f_s the mean bond force; ``rel``). 
 runs use ``jaxcomposite.relax._relax_core`` jitted once per method with atol/rtol as traced
 arguments (``relax()`` treats RelaxParams as static, which would recompile per tolerance);
 the algorithm is identical. Force evaluations are the package's own count (FIRE iterations
-+ per Newton trial 2 (force + Hessian) and 1 per line-search point). Iterations are capped at ``max_iter``;
++ 6 per Newton step: force, Hessian, line search). Iterations are capped at ``max_iter``;
 ``conv`` says whether the tolerance was reached.
 
 Cases (2D, paper's size distribution):
@@ -222,7 +222,7 @@ def main():
             C.log(f"  elapsed {time.perf_counter() - t_start:.0f} s")
 
     md = [f"# bench_relax ({'quick' if args.quick else 'full'}; iteration cap {max_iter})", "",
-          "Force evaluations (package count: FIRE iterations + 2 per Newton trial + 1 per line-search point) and warm "
+          "Force evaluations (package count: FIRE iterations + 6 per Newton step) and warm "
           "wall time to reach mean |F| <= tol. `fire` = plain jax-md FIRE (dt_max 1.0), wall "
           "time estimated from its single run to the tightest tolerance; `normfire` = package "
           "FIRE without Newton; `default` = package default (Newton-first + FIRE). "

@@ -91,8 +91,8 @@ def main():
     md = ["# Relaxation along shear curves (cured packings, 2D)", "", f"Command: `{cmd}` "
           f"({time.strftime('%Y-%m-%d %H:%M')}, 2 shared CPU cores).", "",
           "Totals over all strain steps of one curve (schedule 1e-5..0.1, steps <= 2e-3). "
-          "Minimiser: damped (Levenberg-Marquardt) Newton first, normalised FIRE where it "
-          "stalls (package default).", "", C.md_table(rows, cols)]
+          "Minimiser: the package default (Newton first, normalised FIRE where Newton "
+          "stalls, Newton again).", "", C.md_table(rows, cols)]
     C.write_results("shear_path", {"rows": rows, "command": cmd}, "\n".join(md), False)
 
 
