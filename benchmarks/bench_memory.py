@@ -19,7 +19,8 @@ Hertz and then
 
 Every finished sample is appended to benchmarks/results/work/memory_rows.jsonl at once
 (an interrupted run resumes and loses nothing); the summary goes to
-benchmarks/results/memory.{md,json} and the figure to memory.png (phi_J vs phi_eq with
+benchmarks/results/memory.{md,json} (memory_sj<phi_sj>.* for another phi_sj) and the figure
+to memory.png (phi_J vs phi_eq with
 the sample scatter per N; Gamma_SJ vs phi_eq at phi_sj; unjammed fraction at phi_test).
 Reference: paper, Methods and Extended Data (history-dependent shear jamming).
 """
@@ -43,7 +44,8 @@ WORK = C.RESULTS / "work"
 
 
 def key(r):
-    return (int(r["n"]), float(r["phi_eq"]), int(r["seed"]), int(r["hs_sweeps"]))
+    return (int(r["n"]), float(r["phi_eq"]), int(r["seed"]), int(r["hs_sweeps"]),
+            float(r.get("phi_sj", 0.0)))
 
 
 def measure_sample(pos, dia, cell, phi_sj, phi_test, dphi=2e-3, dgamma=2e-3, n_bisect=6):
@@ -75,7 +77,7 @@ def run(a, rows_path):
     for n in a.n:
         for pe in a.phi_eq:
             seeds = [s for s in range(a.samples)
-                     if (n, pe, s, a.hs_sweeps) not in done]
+                     if (n, pe, s, a.hs_sweeps, a.phi_sj) not in done]
             if not seeds:
                 continue
             dias = [sample_diameters(s, n, 2) for s in seeds]
@@ -90,7 +92,7 @@ def run(a, rows_path):
                     except RuntimeError as e:
                         hs.append(None)
                         r = dict(n=n, phi_eq=pe, seed=s, hs_sweeps=a.hs_sweeps,
-                                 growth_failed=str(e))
+                                 phi_sj=a.phi_sj, growth_failed=str(e))
                         done[key(r)] = r
                         with open(rows_path, "a") as f:
                             f.write(json.dumps(r) + "\n")
@@ -111,7 +113,8 @@ def run(a, rows_path):
                     f.write(json.dumps(r, default=float) + "\n")
                 print(r, flush=True)
     return [r for r in done.values() if r["n"] in a.n and r["phi_eq"] in a.phi_eq
-            and r["hs_sweeps"] == a.hs_sweeps and r["seed"] < a.samples]
+            and r["hs_sweeps"] == a.hs_sweeps and r["seed"] < a.samples
+            and r.get("phi_sj") == a.phi_sj]
 
 
 def summarise(rows):
@@ -184,6 +187,7 @@ def main():
     ap.add_argument("--n-bisect", type=int, default=6)
     a = ap.parse_args()
     WORK.mkdir(parents=True, exist_ok=True)
+    name = "memory" if a.phi_sj == 0.880 else f"memory_sj{a.phi_sj:g}"
     t0 = time.perf_counter()
     rows = run(a, WORK / "memory_rows.jsonl")
     summ = summarise(rows)
@@ -205,9 +209,9 @@ def main():
           "F_s end: self-intermediate scattering at the end of the hard-sphere production "
           "(near 1: the liquid did not decorrelate within hs_sweeps; the memory then is "
           "of the growth protocol as much as of phi_eq).", "", C.md_table(summ, cols), "",
-          "![memory](memory.png)"]
-    figure(rows, summ, a, C.RESULTS / "memory.png")
-    C.write_results("memory", {"summary": summ, "rows": rows, "command": cmd}, "\n".join(md),
+          f"![memory]({name}.png)"]
+    figure(rows, summ, a, C.RESULTS / f"{name}.png")
+    C.write_results(name, {"summary": summ, "rows": rows, "command": cmd}, "\n".join(md),
                     False)
 
 
