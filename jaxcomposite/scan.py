@@ -48,8 +48,8 @@ DEFAULTS = dict(
 #: The embedded default of ``jaxcomposite demo``: a small 2D stiffening scan (minutes on
 #: 2 CPU cores). phi = 0.84 lies below the jamming point of phi_eq = 0.80 packings at this N,
 #: so the particles shear-jam during the measurement.
-DEMO_SPEC = dict(DEFAULTS, n=128, samples=2, kappa_m=[0.0, 1e-6, 1e-5], strain_points=20,
-                 hs_sweeps=500, dgamma_max=5e-3)
+DEMO_SPEC = dict(DEFAULTS, n=128, samples=2, kappa_m=[0.0, 1e-6], strain_points=16,
+                 strain_max=0.2, refine_depth=1, hs_sweeps=500, dgamma_max=5e-3)
 
 _LISTS = ("phi_eq", "phi", "kappa_m", "pure_shear", "pre_shear", "train_amplitude",
           "post_pure_shear", "directions", "save_states")
