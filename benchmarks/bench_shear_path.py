@@ -6,10 +6,10 @@ A shear curve is a sequence of small affine steps (at most dgamma_max = 2e-3, lo
 schedule points from 1e-5 to 0.1) each followed by a relaxation to the package's tolerance
 (min(5e-13, 1e-9 f_s)); near jamming the steps cross contact changes and plastic events,
 where Newton's quadratic model fails and the minimiser must recover. Packings (2D, seed
-2): hard-sphere liquid at phi_eq = 0.84 (4000 sweeps), compressed to phi = 0.874 (jammed
-at this N) and decompressed to phi = 0.866 (unjammed: p = 0 at kappa_m = 0), cured with
-kappa_m. Per curve: wall time (warm; the first curve includes compilation, reported
-separately), total FIRE iterations and Newton trials over all steps, the worst step, and
+2): hard-sphere liquid at phi_eq = 0.84 (4000 sweeps), compressed to phi = 0.874 and
+decompressed to 0.866 (at N = 512 jammed and unjammed respectively; at smaller N both may be
+jammed: the ``p (kappa 0)`` column says which), cured with kappa_m. Per curve: wall time (warm; the first curve includes compilation, reported
+separately), total FIRE iterations and Newton steps over all steps, the worst schedule interval, and
 the number of schedule points not converged. Writes benchmarks/results/shear_path.{md,json}.
 """
 
@@ -82,7 +82,7 @@ def main():
             print(r, flush=True)
     cols = [("n", "N"), ("phi", "phi"), ("p0", "p (kappa 0)"), ("kappa_m", "kappa_m"),
             ("points", "points"), ("wall_s", "wall s"), ("fire_iterations", "FIRE it."),
-            ("newton_trials", "Newton trials"), ("worst_fire", "worst FIRE"),
+            ("newton_trials", "Newton steps"), ("worst_fire", "worst FIRE"),
             ("worst_newton", "worst Newton"), ("not_converged", "not conv."),
             ("z_nr_last", "z_nr at 0.1"), ("load", "load")]
     cmd = "python benchmarks/bench_shear_path.py " + " ".join(
