@@ -49,12 +49,8 @@ def projector(active: Array):
     return Q
 
 
-def solve_dense(b_: hs.Bonds, rhs: Array, active: Array, rtol=1e-10, refine: int = 3,
-                shift=0.0):
-    """Dense minimum-norm solve (see module docstring). rhs: (n, d) -> u: (n, d).
-
-    ``shift`` mu >= 0 solves (Q H Q + mu Q) u = Q rhs instead (a Levenberg-Marquardt
-    damped step; the reported residual is then that of the shifted system)."""
+def solve_dense(b_: hs.Bonds, rhs: Array, active: Array, rtol=1e-10, refine: int = 3):
+    """Dense minimum-norm solve (see module docstring). rhs: (n, d) -> u: (n, d)."""
     n, d = rhs.shape
     Q = projector(active)
     H = hs.dense(b_, n)
@@ -64,7 +60,7 @@ def solve_dense(b_: hs.Bonds, rhs: Array, active: Array, rtol=1e-10, refine: int
     scale = jnp.maximum(jnp.mean(jnp.abs(jnp.diag(H))), 1e-300)
     # (I - Q) as a matrix: apply Q to the identity.
     Qm = qv(jnp.eye(n * d, dtype=H.dtype))
-    A = QHQ + scale * (jnp.eye(n * d, dtype=H.dtype) - Qm) + shift * Qm
+    A = QHQ + scale * (jnp.eye(n * d, dtype=H.dtype) - Qm)
     b = Q(rhs).reshape(-1)
     lu = jax.scipy.linalg.lu_factor(A)
     u = jax.scipy.linalg.lu_solve(lu, b)
@@ -76,22 +72,21 @@ def solve_dense(b_: hs.Bonds, rhs: Array, active: Array, rtol=1e-10, refine: int
     # non-finite entries, so the reported residual shows the failure (found by the tests).
     u = jnp.where(jnp.isfinite(u), u, 0.0)
     u = Q(u.reshape(n, d))
-    res = _residual(b_, Q, rhs, u, shift)
+    res = _residual(b_, Q, rhs, u)
     return u, SolveInfo(res, jnp.asarray(refine), res <= rtol)
 
 
-def _residual(b_, Q, rhs, u, shift=0.0):
+def _residual(b_, Q, rhs, u):
     qb = Q(rhs)
-    r = qb - Q(hs.matvec(b_, u)) - shift * Q(u)
+    r = qb - Q(hs.matvec(b_, u))
     nb = jnp.linalg.norm(qb)
     return jnp.where(nb > 0, jnp.linalg.norm(r) / jnp.where(nb > 0, nb, 1.0), 0.0)
 
 
-def _block_inverse(b_: hs.Bonds, n: int, active: Array, shift=0.0) -> Array:
+def _block_inverse(b_: hs.Bonds, n: int, active: Array) -> Array:
     D = hs.diagonal_blocks(b_, n)
     d = D.shape[-1]
     eye = jnp.eye(d, dtype=D.dtype)
-    D = D + shift * eye[None]
     tr = jnp.trace(D, axis1=-2, axis2=-1)[:, None, None] / d
     ok = (tr > 0) & active[:, None, None]
     # eye[None]: explicit leading axis (rank-promotion clean under jax_numpy_rank_promotion
@@ -101,15 +96,15 @@ def _block_inverse(b_: hs.Bonds, n: int, active: Array, shift=0.0) -> Array:
 
 
 def solve_cg(b_: hs.Bonds, rhs: Array, active: Array, rtol=1e-10, maxiter: int | None = None,
-             x0: Array | None = None, shift=0.0):
-    """Block-Jacobi preconditioned CG on (Q H Q + shift Q) u = Q rhs (module docstring)."""
+             x0: Array | None = None):
+    """Block-Jacobi preconditioned CG on Q H Q u = Q rhs (see module docstring)."""
     n, d = rhs.shape
     Q = projector(active)
-    Minv = _block_inverse(b_, n, active, shift)
+    Minv = _block_inverse(b_, n, active)
     maxiter = 20 * n * d if maxiter is None else maxiter
 
     def A(u):
-        return Q(hs.matvec(b_, Q(u))) + shift * Q(u)
+        return Q(hs.matvec(b_, Q(u)))
 
     def M(r):
         return Q(jnp.einsum("nkl,nl->nk", Minv, Q(r)))
@@ -141,20 +136,18 @@ def solve_cg(b_: hs.Bonds, rhs: Array, active: Array, rtol=1e-10, maxiter: int |
 
     x, r, z, p, rz, k = jax.lax.while_loop(cond, body, (x, r, z, p, rz, jnp.asarray(0)))
     u = Q(x)
-    res = _residual(b_, Q, rhs, u, shift)
+    res = _residual(b_, Q, rhs, u)
     return u, SolveInfo(res, k, res <= rtol)
 
 
 def solve(b_: hs.Bonds, rhs: Array, active: Array, method: str = "auto", rtol: float = 1e-10,
-          maxiter: int | None = None, shift=0.0):
-    """Dispatch: ``auto`` picks dense for N d <= 1200, else cg (static choice).
-
-    ``shift`` mu >= 0 (traced): solve the damped system (Q H Q + mu Q) u = Q rhs."""
+          maxiter: int | None = None):
+    """Dispatch: ``auto`` picks dense for N d <= 1200, else cg (static choice)."""
     n, d = rhs.shape
     if method == "auto":
         method = "dense" if n * d <= 1200 else "cg"
     if method == "dense":
-        return solve_dense(b_, rhs, active, rtol, shift=shift)
+        return solve_dense(b_, rhs, active, rtol)
     if method == "cg":
-        return solve_cg(b_, rhs, active, rtol, maxiter, shift=shift)
+        return solve_cg(b_, rhs, active, rtol, maxiter)
     raise ValueError(f"method: must be one of 'auto', 'dense', 'cg', got {method!r}")

@@ -46,8 +46,9 @@ DEFAULTS = dict(
 )
 
 #: The embedded default of ``jaxcomposite demo``: a small 2D stiffening scan (4 curves;
-#: measured 15 min 40 s on 2 shared CPU cores, preparation and compilation included). phi = 0.84 lies below the jamming point of phi_eq = 0.80 packings at this N,
-#: so the particles shear-jam during the measurement.
+#: measured 15 min 40 s on 2 shared CPU cores, preparation and compilation included).
+#: phi = 0.84 lies below the jamming point of phi_eq = 0.80 packings at this N, so the
+#: particles shear-jam during the measurement.
 DEMO_SPEC = dict(DEFAULTS, n=128, samples=2, kappa_m=[0.0, 1e-6], strain_points=16,
                  strain_max=0.2, refine_depth=1, hs_sweeps=500, dgamma_max=5e-3)
 

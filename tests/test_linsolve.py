@@ -64,25 +64,3 @@ def test_bad_method(pack2d):
     b = hs.bonds(pack2d, nb.all_pairs(pack2d.n))
     with pytest.raises(ValueError, match="method"):
         ls.solve(b, jnp.zeros_like(pack2d.positions), jnp.ones((pack2d.n,), bool), method="lu")
-
-
-def test_shifted_solves_match_numpy(pack3d):
-    """Levenberg-Marquardt shift (used by relax's damped Newton): dense and CG solve
-    (Q H Q + mu Q) u = Q rhs; compared with numpy on the projected matrix."""
-    s = pack3d
-    n, d = s.positions.shape
-    b = hs.bonds(s, nb.all_pairs(n))
-    act = jnp.ones((n,), bool)
-    rhs = jnp.asarray(np.random.default_rng(1).normal(size=(n, d)))
-    H = np.asarray(hs.dense(b, n))
-    Qm = np.stack([np.asarray(ls.projector(act)(e.reshape(n, d))).reshape(-1)
-                   for e in np.eye(n * d)], 1)
-    mu = 0.3 * float(np.mean(np.diag(H)))
-    A = Qm @ H @ Qm + mu * Qm
-    u_ref = np.linalg.pinv(A, rcond=1e-12, hermitian=True) @ (Qm @ np.asarray(rhs).reshape(-1))
-    for method in ("dense", "cg"):
-        u, info = ls.solve(b, rhs, act, method=method, rtol=1e-12, shift=mu)
-        assert float(info.residual) < 1e-11, method
-        assert rel(np.asarray(u).reshape(-1), u_ref) < 1e-10, method
-    u0, _ = ls.solve(b, rhs, act, method="dense", rtol=1e-12)
-    assert rel(np.asarray(u0).reshape(-1), u_ref) > 1e-3  # the shift changed the solution

@@ -17,6 +17,7 @@ import numpy as np
 from . import _hs_kernel as kr
 from . import _hs_run as hr
 from ._hs_analysis import compressibility_from_gaps, count_overlaps, eos_polydisperse
+from .sizes import packing_fraction
 
 
 class Sample(NamedTuple):
@@ -176,9 +177,8 @@ def run_group(samples, *, n_sweeps, swap_fraction, progress, n_equil, max_grow_s
         if np.any(late):
             idx = np.nonzero(late)[0]
             s_late = [samples[i].seed for i in idx]
-            Dn, Dt = np.asarray(st.D), np.asarray(pm.Dt)
-            vf = math.pi / 4 if d == 2 else math.pi / 6
-            reached = [float(vf * np.sum(Dn[i] ** d) / samples[i].L ** d) for i in idx]
+            Dn = np.asarray(st.D)
+            reached = [packing_fraction(Dn[i], samples[i].L * np.eye(d)) for i in idx]
             raise RuntimeError(
                 f"phi_eq: growth did not reach the target within max_grow_sweeps="
                 f"{max_grow_sweeps} sweeps (seeds {s_late} stopped at phi = "

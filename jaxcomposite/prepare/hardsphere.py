@@ -192,7 +192,7 @@ _RCP = {2: 0.84, 3: 0.66}
 def auto_grow_sweeps(phi_eq: float, dim: int) -> int:
     """Default growth duration: 200 sweeps x exp((phi_eq/phi_rcp - 0.893) / 0.024), >= 200.
 
-    2D: 200 up to phi_eq = 0.75, ~2400 at 0.80, ~18000 at 0.84, ~50000 at 0.86. Chosen from
+    2D: 200 up to phi_eq = 0.75, 2375 at 0.80, 17269 at 0.84, 46571 at 0.86. Chosen from
     measured stalls (2D, N = 256, seed 1): 200 sweeps stall at phi = 0.837 on the way to
     0.84 and 5000 at 0.849 on the way to 0.86, while 2000 (0.84) and 20000 (0.86) reach it;
     the default keeps a factor ~2.5-9 of margin. The cost is small against equilibration at
