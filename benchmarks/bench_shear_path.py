@@ -38,9 +38,9 @@ def packing(n, phi, seed=2):
     return C._cached(f"shear_path_n{n}_phi{phi}_s{seed}", make)
 
 
-def curve(state, kappa, strains, max_iter):
+def curve(state, kappa, strains, max_iter, predict=True):
     c = jc.cure(state, kappa)
-    ctx = protocols.Context(params=jc.RelaxParams(max_iter=max_iter))
+    ctx = protocols.Context(params=jc.RelaxParams(max_iter=max_iter), predict=predict)
     t0 = time.perf_counter()
     rows = protocols.shear_curve(c, strains, 1, ctx)
     rows = rows[0] if isinstance(rows, tuple) else rows
@@ -62,37 +62,45 @@ def main():
     ap.add_argument("--phi", type=float, nargs="*", default=[0.874, 0.866])
     ap.add_argument("--points", type=int, default=30)
     ap.add_argument("--max-iter", type=int, default=20000)
+    ap.add_argument("--predict", default="both", choices=["both", "on", "off"],
+                    help="start steps from the tangent prediction (on), the affine "
+                         "positions (off), or run both side by side (default)")
     a = ap.parse_args()
+    modes = {"both": [False, True], "on": [True], "off": [False]}[a.predict]
     strains = np.geomspace(1e-5, 0.1, a.points)
     rows = []
     for phi in a.phi:
         s = packing(a.n, phi)
         m = jc.measure(s)
-        first = True
+        first = {mode: True for mode in modes}
         for k in a.kappa:
-            r = curve(s, k, strains, a.max_iter)
-            if first:  # compile once per packing, then time warm
-                r_c = r
-                r = curve(s, k, strains, a.max_iter)
-                r["first_call_s"] = r_c["wall_s"]
-                first = False
-            r.update(n=a.n, phi=phi, kappa_m=k, p0=m["pressure"], z0=m["z_nr"],
-                     load=os.getloadavg()[0])
-            rows.append(r)
-            print(r, flush=True)
+            for mode in modes:
+                r = curve(s, k, strains, a.max_iter, mode)
+                if first[mode]:  # compile once per packing and mode, then time warm
+                    r_c = r
+                    r = curve(s, k, strains, a.max_iter, mode)
+                    r["first_call_s"] = r_c["wall_s"]
+                    first[mode] = False
+                r.update(n=a.n, phi=phi, kappa_m=k, p0=m["pressure"], z0=m["z_nr"],
+                         predict="on" if mode else "off", load=os.getloadavg()[0])
+                rows.append(r)
+                print(r, flush=True)
     cols = [("n", "N"), ("phi", "phi"), ("p0", "p (kappa 0)"), ("kappa_m", "kappa_m"),
-            ("points", "points"), ("wall_s", "wall s"), ("fire_iterations", "FIRE it."),
+            ("predict", "predictor"), ("points", "points"), ("wall_s", "wall s"), ("fire_iterations", "FIRE it."),
             ("newton_trials", "Newton steps"), ("worst_fire", "worst FIRE"),
             ("worst_newton", "worst Newton"), ("not_converged", "not conv."),
             ("z_nr_last", "z_nr at 0.1"), ("load", "load")]
     cmd = "python benchmarks/bench_shear_path.py " + " ".join(
         [f"--n {a.n}", "--kappa " + " ".join(map(str, a.kappa)),
-         "--phi " + " ".join(map(str, a.phi)), f"--points {a.points}", f"--max-iter {a.max_iter}"])
+         "--phi " + " ".join(map(str, a.phi)), f"--points {a.points}", f"--max-iter {a.max_iter}",
+         f"--predict {a.predict}"])
     md = ["# Relaxation along shear curves (cured packings, 2D)", "", f"Command: `{cmd}` "
           f"({time.strftime('%Y-%m-%d %H:%M')}, 2 shared CPU cores).", "",
           "Totals over all strain steps of one curve (schedule 1e-5..0.1, steps <= 2e-3). "
           "Minimiser: the package default (Newton first, normalised FIRE where Newton "
-          "stalls, Newton again).", "", C.md_table(rows, cols)]
+          "stalls, Newton again); predictor on: each step starts from the tangent "
+          "(linear-response) prediction of jaxcomposite.predict, off: from the affine "
+          "positions. Both modes run on the same packings in one process.", "", C.md_table(rows, cols)]
     C.write_results("shear_path", {"rows": rows, "command": cmd}, "\n".join(md), False)
 
 

@@ -17,10 +17,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import neighbors as nb
 from ._state import State
-from .cell import deform, simple_shear
-from .protocols import CURVE_KEYS, EXTRA_KEYS, Context, _split
+from .cell import simple_shear
+from .protocols import CURVE_KEYS, EXTRA_KEYS, Context, _split, _step
 from .schedule import Refine, check_strains, walk
-from .relax import relax_core
 from .response import response
 
 Array = jnp.ndarray
@@ -74,17 +73,14 @@ def shard(batched, devices=None):
     return jax.device_put(batched, NamedSharding(mesh, PartitionSpec("batch")))
 
 
-def _step(state, nl, F, p):
-    return relax_core(deform(state, F), nl, p)
+def _vstep(states, nl, F, p, predict, method):
+    """protocols' quasi-static step, vmapped over the batch (and its neighbour lists)."""
+    if nl is None:
+        return jax.vmap(lambda s: _step(s, None, F, p, predict, method))(states)
+    return jax.vmap(lambda s, q: _step(s, q, F, p, predict, method))(states, nl)
 
 
-def _pairs(nl, n):
-    return nl.pairs if nl is not None else nb.all_pairs(n)
-
-
-_vstep_dense = jax.jit(jax.vmap(lambda s, F, p: _step(s, None, F, p), in_axes=(0, None, None)),
-                       static_argnames=("p",))
-_vstep_nl = jax.jit(jax.vmap(_step, in_axes=(0, 0, None, None)), static_argnames=("p",))
+_vstep = jax.jit(_vstep, static_argnames=("p", "predict", "method"))
 
 
 def _vmeasure(states, nl, method):
@@ -134,14 +130,12 @@ def shear_curves(states: State, strains=None, direction: int = 1, ctx: Context =
         bar = tqdm(total=len(strains), desc=f"shear x{B}", leave=False)
 
     def step(states, nl, F):
+        predict = ctx.predict
         for _ in range(8):
-            if use_nl:
-                new, nl2, info = _vstep_nl(states, nl, F, ctx.params)
-            else:
-                new, nl2, info = _vstep_dense(states, F, ctx.params)
+            new, nl2, info = _vstep(states, nl, F, ctx.params, predict, ctx.method)
             if not use_nl or not bool(jnp.any(info.overflow)):
                 return new, nl2, info
-            states, F = new, jnp.eye(d)
+            states, F, predict = new, jnp.eye(d), False
             nl = batch_neighbors(states, ctx.skin, slack=2.0)
         raise RuntimeError("neighbour lists kept overflowing")
 

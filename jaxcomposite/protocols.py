@@ -28,6 +28,7 @@ import numpy as np
 from . import neighbors as nb
 from ._state import State
 from .cell import deform, packing_fraction, pure_shear as pure_shear_F, simple_shear
+from .predict import predicted_deform
 from .relax import RelaxParams, relax_core
 from .response import response
 from .schedule import Refine, check_strains, log_schedule, walk
@@ -45,14 +46,19 @@ class Context(NamedTuple):
     method: str = "auto"
     dense_max: int = 128
     skin: float = 0.3
+    predict: bool = True  # start each step from the tangent prediction (jaxcomposite.predict)
 
 
-def _step(state: State, nl, F, p: RelaxParams):
-    state = deform(state, F)
+def _step(state: State, nl, F, p: RelaxParams, predict: bool = False, method: str = "auto"):
+    """Deform by F (affinely, or affine + tangent prediction) and relax."""
+    if predict:
+        state = predicted_deform(state, _pairs(state, nl), F, method)
+    else:
+        state = deform(state, F)
     return relax_core(state, nl, p)
 
 
-step = jax.jit(_step, static_argnames=("p",))
+step = jax.jit(_step, static_argnames=("p", "predict", "method"))
 _measure = jax.jit(response, static_argnames=("method", "with_G"))
 
 
@@ -69,12 +75,14 @@ def init_pairs(state: State, ctx: Context):
 
 def apply(state: State, nl, F, ctx: Context):
     """One quasi-static step: affine F then relax; regrows an overflowing list."""
+    predict = ctx.predict
     for _ in range(8):
-        new, nl2, info = step(state, nl, F, ctx.params)
+        new, nl2, info = step(state, nl, F, ctx.params, predict, ctx.method)
         if nl2 is None or not bool(info.overflow):
             return new, nl2, info
         nl = nb.grow(nl2, new.positions, new.cell, new.diameters)
         state, F = new, jnp.eye(state.positions.shape[-1])  # resume from where it stopped
+        predict = False
     raise RuntimeError("neighbour list kept overflowing")
 
 

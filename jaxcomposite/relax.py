@@ -173,6 +173,9 @@ def _relax_core(state: State, nl, p: RelaxParams):
         return fs, jnp.where(zero, jnp.inf, tol)
 
     R0 = state.positions
+    # The start may already be outside the list's skin (an affine step, a predicted step):
+    # check before the first Newton step uses the list.
+    nl, rb0 = maybe_update(nl, R0, jnp.asarray(0))
     fs0, tol0 = scale_tol(R0, nl)
 
     # carry: R, fire, nl, it, evals, newton_steps, rebuilds, switch, fs, tol, done
@@ -287,7 +290,7 @@ def _relax_core(state: State, nl, p: RelaxParams):
         return jax.lax.cond(overflow_(c[2]), lambda c: c, fire_stage, c)
 
     fire0 = fresh_fire(R0, pairs_(nl))
-    c0 = (R0, fire0, nl, jnp.asarray(0), jnp.asarray(0), jnp.asarray(0), jnp.asarray(0),
+    c0 = (R0, fire0, nl, jnp.asarray(0), jnp.asarray(0), jnp.asarray(0), rb0,
           jnp.asarray(p.newton_rtol, jnp.float64), fs0, tol0)
     R, fire, nl, it, ev, ns, rb, switch, fs, tol = jax.lax.while_loop(outer_cond, outer_body, c0)
     F = force_fn(R, pairs_(nl))
