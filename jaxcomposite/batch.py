@@ -94,12 +94,41 @@ def _vmeasure(states, nl, method):
 _vmeasure = jax.jit(_vmeasure, static_argnames=("method",))
 
 
+def common_grid(states: State, skin: float = 0.3, slack: float = 1.5) -> tuple | None:
+    """One cell-list grid valid for every member of a batch, or None (O(N^2) build).
+
+    Each member's own plan (:func:`jaxcomposite.neighbors.plan_grid`); the common grid takes
+    the fewest bins per axis (wider bins stay valid) and the largest bin capacity, re-counted
+    on the common grid. None if any member's plan is None (too few bins to pay).
+    """
+    plans = [nb.plan_grid(s.positions, s.cell, s.diameters, skin, slack) for s in unstack(states)]
+    if not plans or any(p is None for p in plans):
+        return None
+    nbins = tuple(int(x) for x in np.min([p[0] for p in plans], axis=0))
+    from . import _celllist
+
+    fullest = 0
+    for s in unstack(states):
+        b = np.asarray(_celllist._bin_coords_jit(s.positions, s.cell, nbins))
+        flat = np.ravel_multi_index(tuple(b.T), nbins)
+        fullest = max(fullest, int(np.bincount(flat, minlength=int(np.prod(nbins))).max()))
+    return nbins, max(int(np.ceil(fullest * slack)), fullest + 2)
+
+
 def batch_neighbors(states: State, skin: float = 0.3, slack: float = 1.5):
-    """Equal-capacity neighbour lists for a batch (the largest need, times ``slack``)."""
+    """Equal-capacity neighbour lists for a batch (the largest need, times ``slack``).
+
+    The build is the same for all members: the O(N) cell list on :func:`common_grid` from
+    :data:`jaxcomposite.neighbors.CELL_LIST_MIN_N` particles on (where it pays), else the
+    O(N^2) scan; rebuilds inside the vmapped minimiser reuse it.
+    """
+    grid = common_grid(states, skin, slack)
     ss = unstack(states)
-    caps = [int(nb.rebuild(s.positions, s.cell, s.diameters, skin, 1).n_pairs) for s in ss]
+    caps = [int(nb._rebuild_jit(s.positions, s.cell, s.diameters, skin, 1, grid=grid).n_pairs)
+            for s in ss]
     cap = max(64, int(np.ceil(max(caps) * slack)))
-    lists = [nb.rebuild(s.positions, s.cell, s.diameters, skin, cap) for s in ss]
+    lists = [nb._rebuild_jit(s.positions, s.cell, s.diameters, skin, cap, grid=grid)
+             for s in ss]
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *lists)
 
 

@@ -6,6 +6,7 @@ import subprocess
 import sys
 import textwrap
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from conftest import random_state, relaxed
 
 import jaxcomposite as jc
 from jaxcomposite import batch as bt
+from jaxcomposite import neighbors as nb
 from jaxcomposite import protocols as pr
 
 
@@ -101,3 +103,21 @@ def test_sharded_batch_equals_unsharded(tmp_path):
     out = json.loads(r.stdout.strip().splitlines()[-1])
     np.testing.assert_allclose(out["g2"], out["g1"], rtol=1e-10)
     assert out["ndev"] == 2
+
+
+def _pair_set(nl):
+    idx = np.asarray(nl.pairs.idx)[np.asarray(nl.pairs.valid)]
+    return set(map(tuple, idx))
+
+
+def test_batch_neighbors_use_one_cell_list_grid_and_find_every_pair():
+    # N = 600 >= CELL_LIST_MIN_N: a cell list pays; members differ in cell size (own seeds)
+    states = [random_state(600, 2, phi, seed) for phi, seed in ((0.84, 1), (0.86, 2))]
+    batched = bt.stack(states)
+    lists = bt.batch_neighbors(batched)
+    assert lists.bins.ndim == 4  # (B, nx, ny, M): the O(N) build, shared by the batch
+    for i, s in enumerate(states):
+        own = nb.rebuild(s.positions, s.cell, s.diameters, 0.3, 20000)  # O(N^2) reference
+        member = jax.tree_util.tree_map(lambda x, i=i: x[i], lists)
+        assert not bool(member.overflow)
+        assert _pair_set(member) == _pair_set(own)
