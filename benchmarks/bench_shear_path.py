@@ -38,9 +38,10 @@ def packing(n, phi, seed=2):
     return C._cached(f"shear_path_n{n}_phi{phi}_s{seed}", make)
 
 
-def curve(state, kappa, strains, max_iter, predict=True):
+def curve(state, kappa, strains, max_iter, predict=True, dt_max=1.0):
     c = jc.cure(state, kappa)
-    ctx = protocols.Context(params=jc.RelaxParams(max_iter=max_iter), predict=predict)
+    ctx = protocols.Context(params=jc.RelaxParams(max_iter=max_iter, dt_max=dt_max),
+                            predict=predict)
     t0 = time.perf_counter()
     rows = protocols.shear_curve(c, strains, 1, ctx)
     rows = rows[0] if isinstance(rows, tuple) else rows
@@ -52,7 +53,8 @@ def curve(state, kappa, strains, max_iter, predict=True):
                 newton_trials=float(ns.sum()), worst_fire=float(it.max()),
                 worst_newton=float(ns.max()), not_converged=int(np.sum(conv < 0.5)),
                 max_mean_force=float(np.max(rows["mean_force"])),
-                z_nr_first=float(rows["z_nr"][0]), z_nr_last=float(rows["z_nr"][-1]))
+                z_nr_first=float(rows["z_nr"][0]), z_nr_last=float(rows["z_nr"][-1]),
+                tau_last=float(rows["tau"][-1]))
 
 
 def main():
@@ -65,8 +67,12 @@ def main():
     ap.add_argument("--predict", default="both", choices=["both", "on", "off"],
                     help="start steps from the tangent prediction (on), the affine "
                          "positions (off), or run both side by side (default)")
+    ap.add_argument("--dt-max", type=float, nargs="*", default=[1.0],
+                    help="FIRE dt_max values to compare (package default 1)")
+    ap.add_argument("--tag", default="", help="results name suffix: shear_path_<tag>.*")
     a = ap.parse_args()
-    modes = {"both": [False, True], "on": [True], "off": [False]}[a.predict]
+    modes = [(p, dt) for p in {"both": [False, True], "on": [True], "off": [False]}[a.predict]
+             for dt in a.dt_max]
     strains = np.geomspace(1e-5, 0.1, a.points)
     rows = []
     for phi in a.phi:
@@ -75,33 +81,37 @@ def main():
         first = {mode: True for mode in modes}
         for k in a.kappa:
             for mode in modes:
-                r = curve(s, k, strains, a.max_iter, mode)
+                r = curve(s, k, strains, a.max_iter, *mode)
                 if first[mode]:  # compile once per packing and mode, then time warm
                     r_c = r
-                    r = curve(s, k, strains, a.max_iter, mode)
+                    r = curve(s, k, strains, a.max_iter, *mode)
                     r["first_call_s"] = r_c["wall_s"]
                     first[mode] = False
                 r.update(n=a.n, phi=phi, kappa_m=k, p0=m["pressure"], z0=m["z_nr"],
-                         predict="on" if mode else "off", load=os.getloadavg()[0])
+                         predict="on" if mode[0] else "off", dt_max=mode[1],
+                         load=os.getloadavg()[0])
                 rows.append(r)
                 print(r, flush=True)
     cols = [("n", "N"), ("phi", "phi"), ("p0", "p (kappa 0)"), ("kappa_m", "kappa_m"),
-            ("predict", "predictor"), ("points", "points"), ("wall_s", "wall s"), ("fire_iterations", "FIRE it."),
+            ("predict", "predictor"), ("dt_max", "dt_max"), ("points", "points"), ("wall_s", "wall s"), ("fire_iterations", "FIRE it."),
             ("newton_trials", "Newton steps"), ("worst_fire", "worst FIRE"),
             ("worst_newton", "worst Newton"), ("not_converged", "not conv."),
-            ("z_nr_last", "z_nr at 0.1"), ("load", "load")]
+            ("z_nr_last", "z_nr at 0.1"), ("tau_last", "tau at 0.1"), ("load", "load")]
     cmd = "python benchmarks/bench_shear_path.py " + " ".join(
         [f"--n {a.n}", "--kappa " + " ".join(map(str, a.kappa)),
          "--phi " + " ".join(map(str, a.phi)), f"--points {a.points}", f"--max-iter {a.max_iter}",
-         f"--predict {a.predict}"])
+         f"--predict {a.predict}", "--dt-max " + " ".join(map(str, a.dt_max))]
+        + ([f"--tag {a.tag}"] if a.tag else []))
     md = ["# Relaxation along shear curves (cured packings, 2D)", "", f"Command: `{cmd}` "
           f"({time.strftime('%Y-%m-%d %H:%M')}, 2 shared CPU cores).", "",
           "Totals over all strain steps of one curve (schedule 1e-5..0.1, steps <= 2e-3). "
           "Minimiser: the package default (Newton first, normalised FIRE where Newton "
           "stalls, Newton again); predictor on: each step starts from the tangent "
           "(linear-response) prediction of jaxcomposite.predict, off: from the affine "
-          "positions. Both modes run on the same packings in one process.", "", C.md_table(rows, cols)]
-    C.write_results("shear_path", {"rows": rows, "command": cmd}, "\n".join(md), False)
+          "positions. All modes run on the same packings in one process; a different tau at 0.1 "
+          "means the minimiser followed a different path.", "", C.md_table(rows, cols)]
+    name = f"shear_path_{a.tag}" if a.tag else "shear_path"
+    C.write_results(name, {"rows": rows, "command": cmd}, "\n".join(md), False)
 
 
 if __name__ == "__main__":

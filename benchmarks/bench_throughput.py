@@ -91,7 +91,7 @@ def run_vmap(states, strains, shard=False):
     if shard:
         batched = bt.shard(batched)
     t1, _ = _time(lambda: bt.shear_curves(batched, strains))
-    t2, (c, out) = _time(lambda: bt.shear_curves(batched, strains))
+    t2, (c, _, out) = _time(lambda: bt.shear_curves(batched, strains))
     ndev = len(out.positions.sharding.device_set)
     return dict(first_s=t1, warm_s=t2, devices=ndev,
                 iterations=[int(x) for x in np.sum(c["iterations"], axis=1)],

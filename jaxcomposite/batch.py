@@ -141,8 +141,9 @@ def shear_curves(states: State, strains=None, direction: int = 1, ctx: Context =
     advances in lock-step (each while-loop runs until its slowest member is done), and
     with ``refine.depth > 0`` an interval is halved when G or z_nr jumps in *any* member,
     so all members share one refined schedule.
-    Returns (dict of (B, L) curves, final batched state); with ``save_at`` (schedule
-    indices) also the list [(row index, batched State)] as a third element.
+    Returns (dict of (B, L) curves, [(row index, batched State)] at the schedule indices
+    ``save_at``, final batched state) — the order of
+    :func:`jaxcomposite.protocols.shear_curve`.
     """
     save_at = set(int(i) for i in save_at)
     if direction not in (1, -1):
@@ -200,6 +201,5 @@ def shear_curves(states: State, strains=None, direction: int = 1, ctx: Context =
     final = at[len(strains) - 1][1][0]
     curves = {k: np.stack([np.asarray(row[k]) for row in rows], axis=1)
               for k in CURVE_KEYS + EXTRA_KEYS}
-    if save_at:
-        return curves, final, [(at[k][0], at[k][1][0]) for k in sorted(save_at) if k in at]
-    return curves, final
+    saved = [(at[k][0], at[k][1][0]) for k in sorted(save_at) if k in at]
+    return curves, saved, final

@@ -291,7 +291,7 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
                 base = _post(cure(packing, 1.0), ps, ctx, kappas=_pad_to_devices(kms, ndev))
                 if ndev > 1:
                     base = bt.shard(base, jax.local_devices())
-                cb, _, svb = bt.shear_curves(base, strains, d, ctx, dgamma_max=s["dgamma_max"],
+                cb, svb, _ = bt.shear_curves(base, strains, d, ctx, dgamma_max=s["dgamma_max"],
                                              progress=progress, save_at=save or [0],
                                              refine=refine)
                 results = []

@@ -31,7 +31,7 @@ def cured():
 def test_vmap_over_kappa_equals_loop(cured):
     kappas = [1e-5, 1e-3]
     strains = pr.log_schedule(1e-4, 1e-2, 3)
-    cb, _ = bt.shear_curves(bt.with_kappas(cured, kappas), strains)
+    cb, _, _ = bt.shear_curves(bt.with_kappas(cured, kappas), strains)
     assert cb["G"].shape == (2, len(strains))
     for i, k in enumerate(kappas):
         cl, _, _ = pr.shear_curve(cured._replace(kappa_m=jnp.asarray(k)), strains)
@@ -50,7 +50,7 @@ def test_vmap_over_samples_with_padding_equals_loop():
     batched = bt.stack([a, b])
     assert batched.springs.shape[1] == a.springs.shape[0]
     strains = pr.log_schedule(1e-4, 1e-3, 2)
-    cb, _ = bt.shear_curves(batched, strains)
+    cb, _, _ = bt.shear_curves(batched, strains)
     for i, s in enumerate([a, b]):
         cl, _, _ = pr.shear_curve(s, strains)
         np.testing.assert_allclose(cb["G"][i], cl["G"], rtol=1e-9)
@@ -89,8 +89,8 @@ def test_sharded_batch_equals_unsharded(tmp_path):
         s, _, _ = jc.relax(s)
         B = bt.with_kappas(jc.cure(s, 1.0), [1e-5, 1e-4])
         strains = pr.log_schedule(1e-4, 1e-3, 2)
-        c1, _ = bt.shear_curves(B, strains)
-        c2, out = bt.shear_curves(bt.shard(B), strains)
+        c1, _, _ = bt.shear_curves(B, strains)
+        c2, _, out = bt.shear_curves(bt.shard(B), strains)
         print(json.dumps({"g1": c1["G"].tolist(), "g2": c2["G"].tolist(),
                           "ndev": len(out.positions.sharding.device_set)}))
     """)
