@@ -118,23 +118,28 @@ def solve_cg(b_: hs.Bonds, rhs: Array, active: Array, rtol=1e-10, maxiter: int |
     rz = jnp.vdot(r, z)
     tol = rtol * nb
 
+    # Stops at the first direction of non-positive curvature (p^T A p <= 0: an indefinite
+    # or floppy operator), keeping the iterate so far, as truncated CG does (Steihaug,
+    # SIAM J. Numer. Anal. 20, 626 (1983)); the residual then reports the failure.
     def cond(c):
-        x, r, z, p, rz, k = c
-        return (jnp.linalg.norm(r) > tol) & (k < maxiter) & (rz > 0)
+        x, r, z, p, rz, k, curved = c
+        return (jnp.linalg.norm(r) > tol) & (k < maxiter) & (rz > 0) & curved
 
     def body(c):
-        x, r, z, p, rz, k = c
+        x, r, z, p, rz, k, curved = c
         Ap = A(p)
         pAp = jnp.vdot(p, Ap)
-        alpha = jnp.where(pAp > 0, rz / jnp.where(pAp > 0, pAp, 1.0), 0.0)
+        curved = pAp > 0
+        alpha = jnp.where(curved, rz / jnp.where(curved, pAp, 1.0), 0.0)
         x = x + alpha * p
         r = r - alpha * Ap
         z = M(r)
         rz_new = jnp.vdot(r, z)
         p = z + (rz_new / jnp.where(rz > 0, rz, 1.0)) * p
-        return x, r, z, p, rz_new, k + 1
+        return x, r, z, p, rz_new, k + 1, curved
 
-    x, r, z, p, rz, k = jax.lax.while_loop(cond, body, (x, r, z, p, rz, jnp.asarray(0)))
+    c0 = (x, r, z, p, rz, jnp.asarray(0), jnp.asarray(True))
+    x, r, z, p, rz, k, _ = jax.lax.while_loop(cond, body, c0)
     u = Q(x)
     res = _residual(b_, Q, rhs, u)
     return u, SolveInfo(res, k, res <= rtol)

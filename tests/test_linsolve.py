@@ -60,6 +60,22 @@ def test_floppy_system_reports_residual():
         assert not bool(info.converged) and float(info.residual) > 1e-3
 
 
+def test_cg_stops_at_negative_curvature(pack2d):
+    """pack2d sheared affinely by 0.1 (not relaxed): contacts pushed into overlap make H
+    indefinite. CG stops at the first direction of negative curvature (iterate kept,
+    residual reported); before, it ran to its 20 N d iteration cap (1280 here) and returned
+    a residual of 36."""
+    from jaxcomposite import cell as cl
+
+    s = cl.shear(pack2d, 0.1)
+    n = s.n
+    b = hs.bonds(s, nb.all_pairs(n))
+    assert np.linalg.eigvalsh(np.asarray(hs.dense(b, n))).min() < -1e-2
+    u, info = ls.solve(b, hs.bond_forces(b, n), jnp.ones((n,), bool), method="cg", rtol=1e-12)
+    assert int(info.iterations) < 50 and np.all(np.isfinite(np.asarray(u)))
+    assert not bool(info.converged) and float(info.residual) < 10
+
+
 def test_bad_method(pack2d):
     b = hs.bonds(pack2d, nb.all_pairs(pack2d.n))
     with pytest.raises(ValueError, match="method"):
