@@ -162,10 +162,14 @@ def main():
     ap.add_argument("--sizes", type=int, nargs="*", default=None)
     ap.add_argument("--jaxmd-max", type=int, default=4096)
     ap.add_argument("--fd-max", type=int, default=4096)
+    ap.add_argument("--kappas", type=float, nargs="*", default=None,
+                    help="kappa_m values (default 0 1e-7 1e-5; --quick: 0 1e-5)")
+    ap.add_argument("--tag", default="", help="results name suffix: response_<tag>.*")
     args = ap.parse_args()
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     sizes = args.sizes or ([256] if args.quick else [256, 1024, 4096])
-    kappas = (0.0, 1e-5) if args.quick else (0.0, 1e-7, 1e-5)
+    kappas = tuple(args.kappas) if args.kappas else ((0.0, 1e-5) if args.quick
+                                                      else (0.0, 1e-7, 1e-5))
     rows = []
     t0 = time.perf_counter()
     for n in sizes:
@@ -206,7 +210,9 @@ def main():
           "athermal_moduli on the same energy and pairs, converted with "
           "G = C_xyxy + (sigma_xx - 3 sigma_yy)/4; `fd` = best finite difference.", "",
           f"Command: `nice -n 10 python benchmarks/bench_response.py "
-          f"{'--quick' if args.quick else ''}{' --sizes ' + ' '.join(map(str, sizes)) if args.sizes else ''}`; "
+          f"{'--quick' if args.quick else ''}{' --sizes ' + ' '.join(map(str, sizes)) if args.sizes else ''}"
+          f"{' --kappas ' + ' '.join(map(str, kappas)) if args.kappas else ''}"
+          f"{' --tag ' + args.tag if args.tag else ''}`; "
           f"machine: {C.environment()['cpus']} shared CPU cores with other jobs running "
           f"(load average at start {load}), {C.environment()['date']}.", "",
           "## Summary (targets: rel err <= 1e-9, >= 10x faster than athermal_moduli at "
@@ -230,7 +236,7 @@ def main():
     if 16000 not in sizes:
         skipped.append("N = 16000 (not run in this invocation; see the README/report)")
     md += ["", "Skipped: " + "; ".join(skipped) + "."]
-    C.write_results("response", {"rows": rows, "summary": summ}, "\n".join(md), args.quick)
+    C.write_results(f"response_{args.tag}" if args.tag else "response", {"rows": rows, "summary": summ}, "\n".join(md), args.quick)
 
 
 if __name__ == "__main__":
