@@ -34,7 +34,7 @@ so it stays relaxed).
 Skips (stated in the results): dense above N = 1024; jax-md's athermal_moduli and the
 finite differences above ``--jaxmd-max`` / ``--fd-max`` particles (default 4096: its
 unpreconditioned CG and the re-relaxations take tens of minutes there on 2 shared cores);
-jax-md's looser cg_tol = 1e-6 at N >= 4096 (time; it is also less accurate).
+only cg_tol = 1e-10 for jax-md at N >= 4096 (time; its 1e-6 is also less accurate).
 
 Run: nice -n 10 python benchmarks/bench_response.py [--quick] [--sizes N ...]
 """
