@@ -276,17 +276,29 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
         if batched:
             _prepare_missing(cache, list(preps.values()), progress)
         ndev = jax.local_device_count() if shard else 1
+        def write(u, curves, saved):
+            pkey_, ps_, km, d_, key = u
+            attrs = dict(kappa_m=km, phi=ps_.phi, phi_eq=ps_.phi_eq, seed=ps_.seed,
+                         dim=ps_.dim, n=ps_.n, direction=d_, pure_shear=ps_.pure_shear,
+                         pre_shear=ps_.pre_shear, train_amplitude=ps_.train_amplitude,
+                         train_cycles=ps_.train_cycles,
+                         post_pure_shear=ps_.post_pure_shear,
+                         n_unconverged=int(np.sum(~np.asarray(curves["converged"], bool))))
+            curves = {k: np.asarray(v, np.float64) for k, v in curves.items()}
+            store.write_run(key, attrs, curves, states=saved)
+            if bar is not None:
+                bar.update(1)
+
         for (pkey, seed, d, is_zero), us in groups.items():
             ps = us[0][1]
             packing = _cached_packing(cache, pkey, ps, progress)
             kms = [u[2] for u in us]
             if is_zero or len(us) == 1 or not batch_curves or ps.post_pure_shear:
-                results = []
-                for u in us:
+                for u in us:  # each curve is written as soon as it is finished
                     state = _post(cure(packing, u[2]), ps, ctx)
                     c, sv, _ = pr.shear_curve(state, strains, d, ctx, dgamma_max=s["dgamma_max"],
                                               save_at=save, progress=progress, refine=refine)
-                    results.append((c, sv))
+                    write(u, c, sv)
             else:
                 base = _post(cure(packing, 1.0), ps, ctx, kappas=_pad_to_devices(kms, ndev))
                 if ndev > 1:
@@ -294,23 +306,11 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
                 cb, svb, _ = bt.shear_curves(base, strains, d, ctx, dgamma_max=s["dgamma_max"],
                                              progress=progress, save_at=save or [0],
                                              refine=refine)
-                results = []
-                for i in range(len(us)):
+                for i, u in enumerate(us):
                     c = {k: v[i] for k, v in cb.items()}
                     sv = [(k, jax.tree_util.tree_map(lambda x, i=i: x[i], st))
                           for k, st in svb] if save else []
-                    results.append((c, sv))
-            for (pkey_, ps_, km, d_, key), (curves, saved) in zip(us, results):
-                attrs = dict(kappa_m=km, phi=ps_.phi, phi_eq=ps_.phi_eq, seed=ps_.seed,
-                             dim=ps_.dim, n=ps_.n, direction=d_, pure_shear=ps_.pure_shear,
-                             pre_shear=ps_.pre_shear, train_amplitude=ps_.train_amplitude,
-                             train_cycles=ps_.train_cycles,
-                             post_pure_shear=ps_.post_pure_shear,
-                             n_unconverged=int(np.sum(~np.asarray(curves["converged"], bool))))
-                curves = {k: np.asarray(v, np.float64) for k, v in curves.items()}
-                store.write_run(key, attrs, curves, states=saved)
-                if bar is not None:
-                    bar.update(1)
+                    write(u, c, sv)
         if bar is not None:
             bar.close()
     return out

@@ -201,6 +201,27 @@ def test_batched_equals_unbatched(reference, tmp_path):
     np.testing.assert_allclose(ca[k]["tau"], ref[k]["tau"], rtol=1e-9, atol=1e-18)
 
 
+def test_unbatched_scan_writes_each_curve_as_it_finishes(reference, tmp_path, monkeypatch):
+    """The looped path (CPU default) stores every finished curve at once, so a kill loses at
+    most the curve in progress (it used to hold all kappa_m > 0 curves of a packing until the
+    last one was done)."""
+    spec = dict(SPEC, samples=1, kappa_m=[0.0, 1e-5, 1e-4], directions=[1])
+    path = str(tmp_path / "eager.h5")
+    _with_cache(reference, path)
+    import jaxcomposite.scan as scan_mod
+
+    real, stored_before = scan_mod.pr.shear_curve, []
+
+    def spy(*a, **k):
+        stored_before.append(len(io.finished_runs(path)))
+        return real(*a, **k)
+
+    monkeypatch.setattr(scan_mod.pr, "shear_curve", spy)
+    run_scan(spec, path, batched=False)
+    assert stored_before == [0, 1, 2]
+    assert len(io.finished_runs(path)) == 3
+
+
 def test_parts_partition_packings_and_merge_to_the_single_run(reference, tmp_path):
     """Two processes' shares (``part=(i, 2)``) cover every curve exactly once, keep each
     packing (all its kappa_m and directions) in one part, and merge into the curves of
