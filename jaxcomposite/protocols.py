@@ -1,7 +1,9 @@
 """Quasi-static protocols as composable steps (SPEC §2, §4).
 
 Quasi-static = affine step of cell and positions, then energy minimisation
-(:func:`jaxcomposite.relax.relax`) to the force tolerance. Every protocol here is a host
+(:func:`jaxcomposite.relax.relax`) to the force tolerance; by default (``Context.predict``)
+the minimiser starts from the tangent (linear-response) prediction of
+:mod:`jaxcomposite.predict` instead of the affine positions. Every protocol here is a host
 loop over one jitted step function (:func:`step`), so a whole strain path compiles once;
 the same step is vmapped over samples / kappa_m in :mod:`jaxcomposite.scan`.
 
