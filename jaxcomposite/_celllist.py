@@ -65,17 +65,19 @@ _bin_coords_jit = jax.jit(_bin_coords, static_argnames=("nbins",))
 
 
 def plan(positions, cell, diameters, skin: float, slack: float = 1.5,
-         bin_slack: float = 0.1, min_bins: int = 3):
+         bin_slack: float = 0.1, min_bins: int = 3, nbins: tuple | None = None):
     """Host-side grid: ``(nbins, bin_capacity)``, or None when an axis gets < ``min_bins``.
 
     Bins are planned (1 + ``bin_slack``) x w wide, so the grid stays valid for a few
     per cent of compression or tilt before it must be re-planned; the bin capacity is
-    ``slack`` x the fullest bin now (at least fullest + 2).
+    ``slack`` x the fullest bin now (at least fullest + 2). A given ``nbins`` (no wider
+    bins than planned: e.g. a grid shared by a batch) only sets the capacity.
     """
-    d_max = float(np.max(np.asarray(diameters)))
-    w = (d_max + float(skin)) * (1.0 + bin_slack)
-    h = np.asarray(heights(reduce_cell(jnp.asarray(cell))))
-    nbins = tuple(int(x) for x in np.floor(h / w))
+    if nbins is None:
+        d_max = float(np.max(np.asarray(diameters)))
+        w = (d_max + float(skin)) * (1.0 + bin_slack)
+        h = np.asarray(heights(reduce_cell(jnp.asarray(cell))))
+        nbins = tuple(int(x) for x in np.floor(h / w))
     if min(nbins) < min_bins:
         return None
     b = np.asarray(_bin_coords_jit(jnp.asarray(positions), jnp.asarray(cell), nbins))

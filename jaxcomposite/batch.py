@@ -107,12 +107,9 @@ def common_grid(states: State, skin: float = 0.3, slack: float = 1.5) -> tuple |
     nbins = tuple(int(x) for x in np.min([p[0] for p in plans], axis=0))
     from . import _celllist
 
-    fullest = 0
-    for s in unstack(states):
-        b = np.asarray(_celllist._bin_coords_jit(s.positions, s.cell, nbins))
-        flat = np.ravel_multi_index(tuple(b.T), nbins)
-        fullest = max(fullest, int(np.bincount(flat, minlength=int(np.prod(nbins))).max()))
-    return nbins, max(int(np.ceil(fullest * slack)), fullest + 2)
+    caps = [_celllist.plan(s.positions, s.cell, s.diameters, skin, slack, nbins=nbins)[1]
+            for s in unstack(states)]
+    return nbins, max(caps)
 
 
 def batch_neighbors(states: State, skin: float = 0.3, slack: float = 1.5):
