@@ -78,3 +78,62 @@ def ensemble_mean(curves_x, curves_y, grid=None, log: bool = True, n_grid: int =
     mean = np.where(count >= min_count, mean, np.nan)
     sem = np.where(count >= max(min_count, 2), sem, np.nan)
     return EnsembleMean(grid, mean, sem, count)
+
+
+class StrainAverage(NamedTuple):
+    strain: np.ndarray  #: (n_grid,) common strains
+    mean: dict  #: name -> (n_grid,) sample mean at each strain
+    sem: dict  #: name -> (n_grid,) standard error of that mean
+    count: int  #: samples averaged (every one covers every grid strain)
+
+
+def strain_average(strains, curves: dict, grid=None, n_grid: int = 120) -> StrainAverage:
+    """Sample averages of several observables at common strains (the ensemble curve).
+
+    The paper's curves are ensemble averages over independent samples of one
+    preparation: for each sample k and observable y (tau, G, z_nr, ...), y_k is
+    interpolated linearly in log strain onto the common grid, then averaged over the
+    samples at fixed strain, <y>(Gamma) = (1/K) sum_k y_k(Gamma). G~ vs tau~ of the
+    ensemble is then (<tau>(Gamma), <G>(Gamma)), which averages each sample's plastic
+    jumps and its own shear-jamming strain over the ensemble instead of comparing
+    samples at equal stress.
+
+    Args:
+        strains: K arrays (n_k,) of accumulated strain |Gamma| of each sample (any
+            schedule; non-positive strains are dropped, as the grid is logarithmic).
+        curves: name -> K arrays (n_k,) aligned with ``strains``.
+        grid: strains to average at; default ``n_grid`` log-spaced points over the range
+            every sample covers (largest first strain to smallest last strain).
+    Returns:
+        :class:`StrainAverage`; mean/sem keyed like ``curves``.
+
+    Example:
+        >>> import numpy as np
+        >>> g = np.geomspace(1e-3, 1e-1, 5)
+        >>> a = strain_average([g, g], {"G": [2 * g, 4 * g]}, grid=g)
+        >>> [round(float(x / y), 12) for x, y in zip(a.mean["G"], g)]
+        [3.0, 3.0, 3.0, 3.0, 3.0]
+    """
+    S = [np.abs(np.asarray(s, float).ravel()) for s in strains]
+    if not S:
+        raise ValueError("strains: need at least one sample")
+    for name, ys in curves.items():
+        if len(ys) != len(S) or any(np.asarray(y).size != s.size for y, s in zip(ys, S)):
+            raise ValueError(f"curves[{name!r}]: need one array per sample, aligned with strains")
+    keep = [np.isfinite(s) & (s > 0) for s in S]
+    if grid is None:
+        if any(not k.any() for k in keep):
+            raise ValueError("strains: every sample needs a positive strain")
+        lo = max(s[k].min() for s, k in zip(S, keep))
+        hi = min(s[k].max() for s, k in zip(S, keep))
+        if not lo < hi:
+            raise ValueError("strains: the samples share no strain range")
+        grid = np.geomspace(lo, hi, int(n_grid))
+    grid = np.asarray(grid, float)
+    means, sems = {}, {}
+    for name, ys in curves.items():
+        res = ensemble_mean([s[k] for s, k in zip(S, keep)],
+                            [np.asarray(y, float).ravel()[k] for y, k in zip(ys, keep)],
+                            grid=grid, log=True, logy=False, min_count=len(S))
+        means[name], sems[name] = res.mean, res.sem
+    return StrainAverage(grid, means, sems, len(S))

@@ -25,7 +25,9 @@ import numpy as np
 
 from ._ensemble import EnsembleMean as EnsembleMean
 from ._ensemble import ensemble_mean as ensemble_mean
+from ._ensemble import StrainAverage as StrainAverage
 from ._ensemble import mean_sem as mean_sem
+from ._ensemble import strain_average as strain_average
 from ._onset import crossing_stress as crossing_stress
 from ._onset import first_crossing as first_crossing
 from ._onset import onset_strain as onset_strain

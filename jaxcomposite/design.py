@@ -293,7 +293,16 @@ def load_design_spec(path) -> dict:
     return obj_.load_spec_file(path)
 
 
-from ._design_loop import design_loop, make_packs, resimulate, run_design  # noqa: E402
+_LOOP_NAMES = ("design_loop", "make_packs", "resimulate", "run_design")
+
+
+def __getattr__(name):  # PEP 562: the loop lives in ._design_loop, which imports this module
+    if name in _LOOP_NAMES:
+        from . import _design_loop
+
+        return getattr(_design_loop, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["Protocol", "simulate", "backward", "value_and_grad", "observables", "design_loop",
            "resimulate", "run_design", "load_design_spec", "make_packs", "pre_Fs", "post_Fs"]

@@ -179,6 +179,34 @@ def test_ensemble_mean_aligned_grid():
     np.testing.assert_allclose(res.mean[both], 1.5 * res.grid[both] ** 1.5, rtol=1e-9)
 
 
+def test_strain_average_is_the_mean_at_fixed_strain():
+    # samples on different (refined) schedules; tau_k = c_k g^2, G_k = d_k g^3 (exact in
+    # log strain only at the schedule points, so compare on a grid made of common points)
+    ga = np.geomspace(1e-4, 1e-1, 61)
+    gb = np.sort(np.concatenate([ga, np.sqrt(ga[:-1] * ga[1:])]))  # refined everywhere
+    gc = np.concatenate([[0.0], ga])  # a leading 0 (unstrained) is dropped
+    S = [ga, gb, gc]
+    c, d = [1.0, 2.0, 3.0], [4.0, 1.0, 1.0]
+    tau = [ck * g**2 for ck, g in zip(c, S)]
+    G = [dk * g**3 for dk, g in zip(d, S)]
+    res = an.strain_average(S, {"tau": tau, "G": G}, grid=ga)
+    assert res.count == 3
+    np.testing.assert_allclose(res.mean["tau"], 2.0 * ga**2, rtol=1e-12)
+    np.testing.assert_allclose(res.mean["G"], 2.0 * ga**3, rtol=1e-12)
+    np.testing.assert_allclose(res.sem["G"], np.std(d, ddof=1) / np.sqrt(3) * ga**3, rtol=1e-12)
+    # the ensemble curve <G>(<tau>) = 2 (<tau>/2)^(3/2): alpha = 3/2 over every window
+    am = an.alpha_max(res.mean["tau"], res.mean["G"])
+    assert am.alpha == pytest.approx(1.5, abs=1e-9)
+    # default grid: the range every sample covers; linear-in-log-strain interpolation
+    res = an.strain_average([ga, ga[5:20]], {"y": [np.log(ga), np.log(ga[5:20])]}, n_grid=50)
+    assert res.strain[0] == pytest.approx(ga[5]) and res.strain[-1] == pytest.approx(ga[19])
+    np.testing.assert_allclose(res.mean["y"], np.log(res.strain), rtol=1e-12)
+    with pytest.raises(ValueError, match="curves\\['y'\\]"):
+        an.strain_average([ga, ga], {"y": [ga]})
+    with pytest.raises(ValueError, match="share no strain range"):
+        an.strain_average([ga[:5], ga[10:]], {"y": [ga[:5], ga[10:]]})
+
+
 def test_mean_sem():
     v = [1.0, 2.0, 3.0, np.nan]
     m, s = an.mean_sem(v)

@@ -18,9 +18,9 @@ Examples:
     >>> import numpy as np
     >>> from jaxcomposite.prepare.sizes import sample_diameters, cell_for_phi, packing_fraction
     >>> d = sample_diameters(0, 1000, 2)
-    >>> abs(d.mean() - 1.0) < 1e-15
+    >>> bool(abs(d.mean() - 1.0) < 1e-15)
     True
-    >>> abs(packing_fraction(d, cell_for_phi(d, 0.8, 2)) - 0.8) < 1e-12
+    >>> bool(abs(packing_fraction(d, cell_for_phi(d, 0.8, 2)) - 0.8) < 1e-12)
     True
 """
 
