@@ -59,12 +59,17 @@ def throughput(quick, rows):
             print(rows[-1], flush=True)
 
 
-def equilibration(quick, rows, curves):
-    n = 256 if quick else 1024
+def equilibration(quick, rows, curves, n=None, phis=None, sweeps=None, equil=None, seed=0):
+    """Part 2; n / phis / sweeps / equil override the defaults (N = 1024, three phi_eq)."""
+    n = n or (256 if quick else 1024)
     budget = ({0.80: (400, 200), 0.84: (400, 200), 0.86: (400, 200)} if quick else
               {0.80: (40000, 4000), 0.84: (100000, 10000), 0.86: (100000, 10000)})
+    if phis:
+        budget = {p: budget.get(p, (100000, 10000)) for p in phis}
+    if sweeps:
+        budget = {p: (sweeps, equil if equil is not None else sweeps // 10) for p in budget}
     for phi, (ns, ne) in budget.items():
-        Ds, (dg,), wall, load = run(2, n, phi, 1, ns, ne)
+        Ds, (dg,), wall, load = run(2, n, phi, 1, ns, ne, seed0=seed)
         tau = dg.tau_alpha_sweeps
         ph = dg.phase_seconds
         rows.append(dict(
@@ -85,18 +90,27 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="~2 minute version")
     ap.add_argument("--part", choices=["1", "2", "all"], default="all")
+    ap.add_argument("--n", type=int, default=None, help="part 2: N (default 1024)")
+    ap.add_argument("--phi-eq", type=float, nargs="*", default=None,
+                    help="part 2: phi_eq values (default 0.80 0.84 0.86)")
+    ap.add_argument("--sweeps", type=int, default=None, help="part 2: production sweeps")
+    ap.add_argument("--equil-sweeps", type=int, default=None,
+                    help="part 2: equilibration sweeps before production (default sweeps/10)")
+    ap.add_argument("--seed", type=int, default=0, help="part 2: sample seed")
+    ap.add_argument("--tag", default="", help="suffix of the results files")
     a = ap.parse_args()
-    name = "hardsphere_quick" if a.quick else "hardsphere"
+    name = ("hardsphere_quick" if a.quick else "hardsphere") + (f"_{a.tag}" if a.tag else "")
     tp, eq, curves = [], [], {}
     t0 = time.strftime("%Y-%m-%d %H:%M")
     if a.part in ("1", "all"):
         throughput(a.quick, tp)
     if a.part in ("2", "all"):
-        equilibration(a.quick, eq, curves)
-    cmd = "python benchmarks/bench_hardsphere.py" + (" --quick" if a.quick else "") + (
-        f" --part {a.part}" if a.part != "all" else "")
+        equilibration(a.quick, eq, curves, a.n, a.phi_eq, a.sweeps, a.equil_sweeps, a.seed)
+    import sys
+
+    cmd = "python benchmarks/bench_hardsphere.py " + " ".join(sys.argv[1:])
     md = [f"# Hard-sphere swap Monte Carlo ({t0})", "",
-          f"Command: `nice -n 10 {cmd}`. Machine: 2 CPU cores shared with other jobs (the "
+          f"Command: `{cmd}`. Machine: 2 CPU cores shared with other jobs (the "
           "1-minute load average of each row is in `load`; wall-clock rates scale down with "
           "it). Throughput = production trial moves per wall second, compilation excluded; "
           "batched rows: B samples in one vmapped loop, rate summed over the batch.", ""]

@@ -34,11 +34,13 @@ def _jammed_at_rest(c, dim):
     return bool(c["pressure"][0] > 1e-12 and c["z_nr"][0] >= 2 * dim - 0.1)
 
 
-def summarise(paths, dim):
+def summarise(paths, dim, a_grid=None):
     """Per kappa_m: the paper's observables, per sample and as ensemble mean +- SE.
 
-    alpha_max: largest exponent over half-decade windows of G~(tau~) (per sample, and of
-    the ensemble-mean curve on a common log tau grid); alpha_high: fit over the last
+    alpha_max: largest exponent over half-decade windows of G~(tau~) (per sample; of the
+    ensemble-mean G at common tau; and of the ensemble curve at fixed strain,
+    (<tau~>(Gamma), <G~>(Gamma)) on the union of the recorded strains (or ``a_grid``
+    log-spaced ones), the paper's average over samples of one preparation); alpha_high: fit over the last
     decade of stress among points with z_nr >= z_iso (the jammed, kappa_m-independent
     branch); Gamma_SJ (kappa_m = 0): first strain where z_nr reaches z_iso - 0.1;
     U_na2 peak and the z_nr there; median G / (kappa_m U_na^2 / 2) below z_iso.
@@ -52,7 +54,7 @@ def summarise(paths, dim):
     rows = []
     for k in sorted(by_k):
         alphas, highs, t_iso, peaks, z_peak, ratio, gsj, unconv = [], [], [], [], [], [], [], 0
-        xs, ys = [], []
+        xs, ys, ss, ts, gs = [], [], [], [], []
         for seed, c in by_k[k]:
             tau, G = analysis.normalise(c["tau"]), analysis.normalise(c["G"])
             z, una = c["z_nr"], c["U_na2"]
@@ -79,10 +81,20 @@ def summarise(paths, dim):
                     ratio.append(float(np.median(c["G"][below] / (k * una[below] / 2))))
             xs.append(tau[ok])
             ys.append(G[ok])
+            ss.append(np.abs(c["strain"]))
+            ts.append(tau)
+            gs.append(G)
         ens = analysis.ensemble_mean(xs, ys, n_grid=60) if len(xs) >= 2 else None
         ens_am = (analysis.alpha_max(ens.grid[np.isfinite(ens.mean)],
                                      ens.mean[np.isfinite(ens.mean)]).alpha
                   if ens is not None and np.isfinite(ens.mean).sum() >= 4 else np.nan)
+
+        st_am = np.nan
+        if len(ss) >= 2:  # the ensemble curve at fixed strain: (<tau>(Gamma), <G>(Gamma))
+            sa = analysis.strain_average(ss, {"tau": ts, "G": gs}, n_grid=a_grid)
+            good = (sa.mean["tau"] > 0) & (sa.mean["G"] > 0)
+            if good.sum() >= 4:
+                st_am = analysis.alpha_max(sa.mean["tau"][good], sa.mean["G"][good]).alpha
 
         def ms(v):
             v = np.asarray(v, float)
@@ -95,6 +107,7 @@ def summarise(paths, dim):
         rows.append(dict(kappa_m=k, samples=len(by_k[k]), jammed_at_rest=len(jammed0),
                          alpha_max=am_mean, alpha_sem=am_sem, alphas=alphas,
                          alpha_max_ensemble=float(ens_am),
+                         alpha_max_strain_avg=float(st_am),
                          alpha_high=hi_mean, alpha_high_sem=hi_sem,
                          gamma_sj=g_mean, gamma_sj_sem=g_sem,
                          tau_iso=float(np.nanmean(t_iso)) if np.isfinite(t_iso).any() else np.nan,
@@ -111,14 +124,16 @@ def table(rows, tag, wall):
     lines = [f"# Stiffening at reduced size ({tag}), wall {wall:.0f} s", "",
              "Per kappa_m over samples (mean +- standard error). jammed@0 = kappa_m = 0 "
              "samples already jammed at Gamma = 0 (p > 0, z_nr >= 2d - 0.1).", "",
-             "| kappa_m | samples | jammed@0 | alpha_max | alpha_max (ensemble curve) | "
+             "| kappa_m | samples | jammed@0 | alpha_max | alpha_max (mean G at common tau) | "
+             "alpha_max (mean curve at common strain) | "
              "alpha high-stress branch | Gamma_SJ | tau~ at z_iso | U_na2 peak | z_nr at peak "
              "| G/(kappa U_na2/2) below z_iso | unconverged steps |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['kappa_m']:g} | {r['samples']} | {r['jammed_at_rest']} | "
             f"{f.format(r['alpha_max'], r['alpha_sem'])} | {r['alpha_max_ensemble']:.2f} | "
+            f"{r.get('alpha_max_strain_avg', float('nan')):.2f} | "
             f"{f.format(r['alpha_high'], r['alpha_high_sem'])} | "
             + (f"{r['gamma_sj']:.4f} +- {r['gamma_sj_sem']:.4f}" if r['kappa_m'] == 0 else "-")
             + f" | {r['tau_iso']:.2e} | {r['U_na2_peak']:.3g} | "
@@ -144,6 +159,7 @@ def main():
     ap.add_argument("--refine-depth", type=int, default=2)
     ap.add_argument("--max-iter", type=int, default=None,
                     help="cap on minimiser iterations per step (unconverged steps are counted)")
+    ap.add_argument("--suffix", default="", help="appended to the tag (a run of another spec)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--summarise-only", action="store_true",
                     help="re-analyse an existing results file, run nothing")
@@ -155,6 +171,7 @@ def main():
                 strain_max=a.strain_max, strain_points=a.points, hs_sweeps=a.hs_sweeps,
                 dgamma_max=a.dgamma_max, refine_depth=a.refine_depth)
     tag = f"n{a.n}_s{a.samples}_phieq{a.phi_eq:g}_phi{a.phi:g}" + (f"_seed{a.seed}" if a.seed else "")
+    tag += f"_{a.suffix}" if a.suffix else ""
     out_dir = os.path.join(HERE, "results")
     work = os.path.join(out_dir, "work")
     os.makedirs(work, exist_ok=True)

@@ -87,7 +87,7 @@ class StrainAverage(NamedTuple):
     count: int  #: samples averaged (every one covers every grid strain)
 
 
-def strain_average(strains, curves: dict, grid=None, n_grid: int = 120) -> StrainAverage:
+def strain_average(strains, curves: dict, grid=None, n_grid: int | None = None) -> StrainAverage:
     """Sample averages of several observables at common strains (the ensemble curve).
 
     The paper's curves are ensemble averages over independent samples of one
@@ -102,8 +102,12 @@ def strain_average(strains, curves: dict, grid=None, n_grid: int = 120) -> Strai
         strains: K arrays (n_k,) of accumulated strain |Gamma| of each sample (any
             schedule; non-positive strains are dropped, as the grid is logarithmic).
         curves: name -> K arrays (n_k,) aligned with ``strains``.
-        grid: strains to average at; default ``n_grid`` log-spaced points over the range
-            every sample covers (largest first strain to smallest last strain).
+        grid: strains to average at. Default: over the range every sample covers
+            (largest first strain to smallest last strain), the union of the samples'
+            recorded strains (no denser than the data, refined where any sample was
+            refined), or ``n_grid`` log-spaced points if given. A denser grid than the
+            data only adds interpolated points, which bias window fits towards the
+            steepest chord between two recorded points.
     Returns:
         :class:`StrainAverage`; mean/sem keyed like ``curves``.
 
@@ -128,7 +132,11 @@ def strain_average(strains, curves: dict, grid=None, n_grid: int = 120) -> Strai
         hi = min(s[k].max() for s, k in zip(S, keep))
         if not lo < hi:
             raise ValueError("strains: the samples share no strain range")
-        grid = np.geomspace(lo, hi, int(n_grid))
+        if n_grid is None:  # the union of the recorded strains: as dense as the data
+            u = np.unique(np.concatenate([s[k] for s, k in zip(S, keep)]))
+            grid = u[(u >= lo * (1 - 1e-12)) & (u <= hi * (1 + 1e-12))]
+        else:
+            grid = np.geomspace(lo, hi, int(n_grid))
     grid = np.asarray(grid, float)
     means, sems = {}, {}
     for name, ys in curves.items():

@@ -201,6 +201,10 @@ def test_strain_average_is_the_mean_at_fixed_strain():
     res = an.strain_average([ga, ga[5:20]], {"y": [np.log(ga), np.log(ga[5:20])]}, n_grid=50)
     assert res.strain[0] == pytest.approx(ga[5]) and res.strain[-1] == pytest.approx(ga[19])
     np.testing.assert_allclose(res.mean["y"], np.log(res.strain), rtol=1e-12)
+    # default: the union of the recorded strains inside the common range
+    res = an.strain_average([ga[::2], gb], {"y": [np.log(ga[::2]), np.log(gb)]})
+    np.testing.assert_array_equal(res.strain, gb[(gb >= ga[0]) & (gb <= ga[::2][-1])])
+    np.testing.assert_allclose(res.mean["y"], np.log(res.strain), rtol=1e-12)
     with pytest.raises(ValueError, match="curves\\['y'\\]"):
         an.strain_average([ga, ga], {"y": [ga]})
     with pytest.raises(ValueError, match="share no strain range"):
