@@ -23,14 +23,19 @@ def _is_num(x) -> bool:
     return np.ndim(x) == 0 and np.asarray(x).dtype.kind in "biuf"
 
 
+def _require(name: str, d, required, what: str) -> None:
+    """``d`` is a dict holding every key of ``required`` (TypeError / ValueError naming them)."""
+    if not isinstance(d, dict):
+        raise TypeError(f"{name}: expected a dict, got {type(d).__name__}")
+    missing = [k for k in required if k not in d]
+    if missing:
+        raise ValueError(f"{name}: missing required {what}(s) {missing} "
+                         f"(required: {', '.join(required)})")
+
+
 def check_run_attrs(attrs: dict) -> dict:
     """Required run attributes present and sane; returns h5py-ready values."""
-    if not isinstance(attrs, dict):
-        raise TypeError(f"attrs: expected a dict, got {type(attrs).__name__}")
-    missing = [k for k in RUN_ATTRS if k not in attrs]
-    if missing:
-        raise ValueError(f"attrs: missing required run attribute(s) {missing} "
-                         f"(required: {', '.join(RUN_ATTRS)})")
+    _require("attrs", attrs, RUN_ATTRS, "run attribute")
     out = {k: attr_value(k, v) for k, v in attrs.items()}
     for k in ("kappa_m", "phi", "phi_eq"):
         x = out[k]
@@ -72,12 +77,7 @@ def check_states(states, attrs: dict, length: int) -> list:
 
 def check_curves(curves: dict) -> dict[str, np.ndarray]:
     """All required curves present, 1-D, numeric, equal length; floats as float64."""
-    if not isinstance(curves, dict):
-        raise TypeError(f"curves: expected a dict, got {type(curves).__name__}")
-    missing = [k for k in CURVES if k not in curves]
-    if missing:
-        raise ValueError(f"curves: missing required curve(s) {missing} "
-                         f"(required: {', '.join(CURVES)})")
+    _require("curves", curves, CURVES, "curve")
     out, lengths = {}, {}
     for k, v in curves.items():
         a = np.asarray(v)
