@@ -29,6 +29,9 @@ from jaxcomposite.plots import plot_results_file  # noqa: E402
 from jaxcomposite.scan import run_scan  # noqa: E402
 
 
+PAPER_ATOL = 5e-13  #: the paper's FIRE criterion, mean |F| (Methods)
+
+
 def _jammed_at_rest(c, dim):
     """kappa_m = 0 curve: jammed at Gamma = 0 (p > 0 and z_nr at the isostatic count)."""
     return bool(c["pressure"][0] > 1e-12 and c["z_nr"][0] >= 2 * dim - 0.1)
@@ -54,12 +57,22 @@ def summarise(paths, dim, a_grid=None):
     rows = []
     for k in sorted(by_k):
         alphas, highs, t_iso, peaks, z_peak, ratio, gsj, unconv = [], [], [], [], [], [], [], 0
+        unconv_paper = 0
         xs, ys, ss, ts, gs = [], [], [], [], []
         for seed, c in by_k[k]:
             tau, G = analysis.normalise(c["tau"]), analysis.normalise(c["G"])
             z, una = c["z_nr"], c["U_na2"]
-            unconv += int(np.sum(c["converged"] < 0.5)) if "converged" in c else 0
-            ok = (tau > 0) & (G > 0)
+            conv = c["converged"] > 0.5 if "converged" in c else np.ones(tau.shape, bool)
+            unconv += int(np.sum(~conv))
+            # exponents and averages from relaxed points only: G at a non-minimum is not the
+            # modulus (unconverged steps can even give G < 0). Relaxed = the package's
+            # criterion or the paper's absolute one (mean |F| <= 5e-13, Methods), which the
+            # package's relative criterion sharpens for kappa_m = 1e-7 (forces ~1e-11).
+            if "mean_force" in c:
+                paper_ok = c["mean_force"] <= PAPER_ATOL
+                unconv_paper += int(np.sum(~conv & ~paper_ok))
+                conv = conv | paper_ok
+            ok = (tau > 0) & (G > 0) & conv
             am = analysis.alpha_max(tau[ok], G[ok])
             if np.isfinite(am.alpha):
                 alphas.append(am.alpha)
@@ -70,7 +83,7 @@ def summarise(paths, dim, a_grid=None):
                 if np.isfinite(f.slope) and f.n >= 3:
                     highs.append(f.slope)
             t_iso.append(analysis.crossing_stress(tau, z, 2 * dim))
-            i = int(np.nanargmax(una))
+            i = int(np.nanargmax(np.where(conv, una, -np.inf)))
             peaks.append(float(una[i]))
             z_peak.append(float(z[i]))
             if k == 0:
@@ -81,9 +94,9 @@ def summarise(paths, dim, a_grid=None):
                     ratio.append(float(np.median(c["G"][below] / (k * una[below] / 2))))
             xs.append(tau[ok])
             ys.append(G[ok])
-            ss.append(np.abs(c["strain"]))
-            ts.append(tau)
-            gs.append(G)
+            ss.append(np.abs(c["strain"])[conv])
+            ts.append(tau[conv])
+            gs.append(G[conv])
         ens = analysis.ensemble_mean(xs, ys, n_grid=60) if len(xs) >= 2 else None
         ens_am = (analysis.alpha_max(ens.grid[np.isfinite(ens.mean)],
                                      ens.mean[np.isfinite(ens.mean)]).alpha
@@ -115,7 +128,7 @@ def summarise(paths, dim, a_grid=None):
                          z_at_peak_sem=ms(z_peak)[1],
                          G_over_kU2=float(np.mean(ratio)) if ratio else float("nan"),
                          G_over_kU2_sem=ms(ratio)[1] if ratio else float("nan"),
-                         unconverged_steps=unconv))
+                         unconverged_steps=unconv, unconverged_paper=unconv_paper))
     return rows
 
 
@@ -127,7 +140,7 @@ def table(rows, tag, wall):
              "| kappa_m | samples | jammed@0 | alpha_max | alpha_max (mean G at common tau) | "
              "alpha_max (mean curve at common strain) | "
              "alpha high-stress branch | Gamma_SJ | tau~ at z_iso | U_na2 peak | z_nr at peak "
-             "| G/(kappa U_na2/2) below z_iso | unconverged steps |",
+             "| G/(kappa U_na2/2) below z_iso | unconverged steps (package / paper criterion) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
@@ -138,7 +151,8 @@ def table(rows, tag, wall):
             + (f"{r['gamma_sj']:.4f} +- {r['gamma_sj_sem']:.4f}" if r['kappa_m'] == 0 else "-")
             + f" | {r['tau_iso']:.2e} | {r['U_na2_peak']:.3g} | "
             f"{f.format(r['z_at_peak'], r['z_at_peak_sem'])} | "
-            f"{f.format(r['G_over_kU2'], r['G_over_kU2_sem'])} | {r['unconverged_steps']} |")
+            f"{f.format(r['G_over_kU2'], r['G_over_kU2_sem'])} | {r['unconverged_steps']} / "
+            f"{r.get('unconverged_paper', '-')} |")
     return "\n".join(lines)
 
 
