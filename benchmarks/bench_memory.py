@@ -45,7 +45,7 @@ WORK = C.RESULTS / "work"
 
 def key(r):
     return (int(r["n"]), float(r["phi_eq"]), int(r["seed"]), int(r["hs_sweeps"]),
-            float(r.get("phi_sj", 0.0)))
+            float(r.get("phi_sj", 0.0)), r.get("equil_sweeps"))
 
 
 def measure_sample(pos, dia, cell, phi_sj, phi_test, dphi=2e-3, dgamma=2e-3, n_bisect=6):
@@ -77,18 +77,20 @@ def run(a, rows_path):
     for n in a.n:
         for pe in a.phi_eq:
             seeds = [s for s in range(a.samples)
-                     if (n, pe, s, a.hs_sweeps, a.phi_sj) not in done]
+                     if (n, pe, s, a.hs_sweeps, a.phi_sj, a.equil_sweeps) not in done]
             if not seeds:
                 continue
             dias = [sample_diameters(s, n, 2) for s in seeds]
             t0 = time.perf_counter()
             try:
-                hs = hard_sphere_liquids(seeds, dias, pe, 2, n_sweeps=a.hs_sweeps)
+                hs = hard_sphere_liquids(seeds, dias, pe, 2, n_sweeps=a.hs_sweeps,
+                                     n_equil_sweeps=a.equil_sweeps)
             except RuntimeError:  # a sample whose growth stalls: run the others alone
                 hs = []
                 for s, dia in zip(seeds, dias):
                     try:
-                        hs += hard_sphere_liquids([s], [dia], pe, 2, n_sweeps=a.hs_sweeps)
+                        hs += hard_sphere_liquids([s], [dia], pe, 2, n_sweeps=a.hs_sweeps,
+                                              n_equil_sweeps=a.equil_sweeps)
                     except RuntimeError as e:
                         hs.append(None)
                         r = dict(n=n, phi_eq=pe, seed=s, hs_sweeps=a.hs_sweeps,
@@ -105,7 +107,8 @@ def run(a, rows_path):
                 r = dict(n=n, phi_eq=pe, seed=s, hs_sweeps=a.hs_sweeps, phi_sj=a.phi_sj,
                          phi_test=a.phi_test, t_hs=t_hs, Z=dg.z_mean, Z_err=dg.z_err,
                          tau_alpha=dg.tau_alpha_sweeps, fs_end=float(dg.fs[-1]),
-                         grow_sweeps=dg.n_grow_sweeps)
+                         grow_sweeps=dg.n_grow_sweeps, equil_sweeps=a.equil_sweeps,
+                         prod_over_tau=float(dg.sweeps[-1] / dg.tau_alpha_sweeps))
                 r.update(measure_sample(pos, dia, cell, a.phi_sj, a.phi_test, a.dphi,
                                         a.dgamma, a.n_bisect))
                 done[key(r)] = r
@@ -114,7 +117,7 @@ def run(a, rows_path):
                 print(r, flush=True)
     return [r for r in done.values() if r["n"] in a.n and r["phi_eq"] in a.phi_eq
             and r["hs_sweeps"] == a.hs_sweeps and r["seed"] < a.samples
-            and r.get("phi_sj") == a.phi_sj]
+            and r.get("phi_sj") == a.phi_sj and r.get("equil_sweeps") == a.equil_sweeps]
 
 
 def summarise(rows):
@@ -138,6 +141,9 @@ def summarise(rows):
                             unjammed_frac=float(unj.mean()),
                             Z=float(np.mean([r["Z"] for r in g])),
                             fs_end=float(np.mean([r["fs_end"] for r in g])),
+                            tau_alpha=float(np.nanmean([r["tau_alpha"] for r in g])),
+                            prod_over_tau=float(np.nanmean([r.get("prod_over_tau", np.nan)
+                                                            for r in g])),
                             t_sample=float(np.mean([r["t_total"] + r["t_hs"] for r in g]))))
     return out
 
@@ -180,27 +186,34 @@ def main():
     ap.add_argument("--phi-eq", type=float, nargs="*", default=[0.80, 0.82, 0.84, 0.86])
     ap.add_argument("--samples", type=int, default=6)
     ap.add_argument("--hs-sweeps", type=int, default=20000)
+    ap.add_argument("--equil-sweeps", type=int, default=None,
+                    help="MC equilibration before the production (default hs_sweeps / 2)")
     ap.add_argument("--phi-sj", type=float, default=0.880)
     ap.add_argument("--phi-test", type=float, default=0.885)
     ap.add_argument("--dphi", type=float, default=2e-3, help="coarse compression step")
     ap.add_argument("--dgamma", type=float, default=2e-3, help="coarse shear step")
     ap.add_argument("--n-bisect", type=int, default=6)
+    ap.add_argument("--tag", default="", help="suffix of the results files")
     a = ap.parse_args()
     WORK.mkdir(parents=True, exist_ok=True)
-    name = "memory" if a.phi_sj == 0.880 else f"memory_sj{a.phi_sj:g}"
+    name = ("memory" if a.phi_sj == 0.880 else f"memory_sj{a.phi_sj:g}") + (
+        f"_{a.tag}" if a.tag else "")
     t0 = time.perf_counter()
     rows = run(a, WORK / "memory_rows.jsonl")
     summ = summarise(rows)
     cmd = ("python benchmarks/bench_memory.py --n " + " ".join(map(str, a.n)) + " --phi-eq "
            + " ".join(map(str, a.phi_eq)) + f" --samples {a.samples} --hs-sweeps {a.hs_sweeps}"
            f" --phi-sj {a.phi_sj} --phi-test {a.phi_test} --dphi {a.dphi} --dgamma {a.dgamma}"
-           f" --n-bisect {a.n_bisect}")
+           f" --n-bisect {a.n_bisect}"
+           + (f" --equil-sweeps {a.equil_sweeps}" if a.equil_sweeps is not None else "")
+           + (f" --tag {a.tag}" if a.tag else ""))
     cols = [("n", "N"), ("phi_eq", "phi_eq"), ("samples", "samples"),
             ("growth_failed", "growth stalled"), ("phi_J", "phi_J"),
             ("phi_J_se", "SE"), ("phi_J_min", "min"), ("phi_J_max", "max"),
             ("gamma_SJ", f"Gamma_SJ @ {a.phi_sj}"), ("gamma_SJ_se", "SE"),
             ("unjammed_frac", f"unjammed @ {a.phi_test}"), ("Z", "Z (HS)"),
-            ("fs_end", "F_s end"), ("t_sample", "s / sample")]
+            ("fs_end", "F_s end"), ("tau_alpha", "tau_alpha (sweeps)"),
+            ("prod_over_tau", "production / tau_alpha"), ("t_sample", "s / sample")]
     md = ["# Structural memory of the preparation (2D)", "",
           f"Command: `{cmd}` ({time.strftime('%Y-%m-%d %H:%M')}, 2 shared CPU cores, "
           f"{time.perf_counter() - t0:.0f} s this call).", "",
