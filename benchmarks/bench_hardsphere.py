@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 
 import numpy as np
@@ -106,8 +107,6 @@ def main():
         throughput(a.quick, tp)
     if a.part in ("2", "all"):
         equilibration(a.quick, eq, curves, a.n, a.phi_eq, a.sweeps, a.equil_sweeps, a.seed)
-    import sys
-
     cmd = "python benchmarks/bench_hardsphere.py " + " ".join(sys.argv[1:])
     md = [f"# Hard-sphere swap Monte Carlo ({t0})", "",
           f"Command: `{cmd}`. Machine: 2 CPU cores shared with other jobs (the "

@@ -173,6 +173,9 @@ def main():
     ap.add_argument("--refine-depth", type=int, default=2)
     ap.add_argument("--max-iter", type=int, default=None,
                     help="cap on minimiser iterations per step (unconverged steps are counted)")
+    ap.add_argument("--ensemble-grid", type=int, default=None,
+                    help="log-spaced strains of the fixed-strain ensemble curve (default: the "
+                         "union of the recorded strains)")
     ap.add_argument("--suffix", default="", help="appended to the tag (a run of another spec)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--summarise-only", action="store_true",
@@ -202,7 +205,7 @@ def main():
         run_scan(spec, path, progress=True, ctx=ctx)
         wall = time.perf_counter() - t0
     paths = [path] + [os.path.join(work, f"stiffening_{t}.h5") for t in a.also]
-    rows = summarise([p for p in paths if os.path.exists(p)], 2)
+    rows = summarise([p for p in paths if os.path.exists(p)], 2, a.ensemble_grid)
     figs = plot_results_file(path, os.path.join(out_dir, f"stiffening_{tag}"))
     md = table(rows, tag, wall)
     print(md)
