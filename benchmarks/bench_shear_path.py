@@ -38,9 +38,11 @@ def packing(n, phi, seed=2):
     return C._cached(f"shear_path_n{n}_phi{phi}_s{seed}", make)
 
 
-def curve(state, kappa, strains, max_iter, predict=True, dt_max=1.0, solver="auto"):
+def curve(state, kappa, strains, max_iter, predict=True, dt_max=1.0, solver="auto",
+          method="lm"):
     c = jc.cure(state, kappa)
-    params = jc.RelaxParams(max_iter=max_iter, dt_max=dt_max, solver=solver)
+    params = jc.RelaxParams(max_iter=max_iter, dt_max=dt_max, solver=solver,
+                           newton_method=method)
     ctx = protocols.Context(params=params, predict=predict)
     t0 = time.perf_counter()
     rows = protocols.shear_curve(c, strains, 1, ctx)
@@ -71,10 +73,13 @@ def main():
                     help="FIRE dt_max values to compare (package default 1)")
     ap.add_argument("--solver", nargs="*", default=["auto"], choices=["auto", "dense", "cg"],
                     help="linear solver of the Newton steps (auto: dense for N d <= 1200)")
+    ap.add_argument("--method", nargs="*", default=["lm"], choices=["lm", "line"],
+                    help="Newton stage: damped Newton (lm, package default) or the line-search "
+                         "variant (line)")
     ap.add_argument("--tag", default="", help="results name suffix: shear_path_<tag>.*")
     a = ap.parse_args()
-    modes = [(p, dt, sv) for p in {"both": [False, True], "on": [True], "off": [False]}[a.predict]
-             for dt in a.dt_max for sv in a.solver]
+    modes = [(p, dt, sv, mt) for p in {"both": [False, True], "on": [True], "off": [False]}[a.predict]
+             for dt in a.dt_max for sv in a.solver for mt in a.method]
     strains = np.geomspace(1e-5, 0.1, a.points)
     rows = []
     for phi in a.phi:
@@ -91,11 +96,13 @@ def main():
                     first[mode] = False
                 r.update(n=a.n, phi=phi, kappa_m=k, p0=m["pressure"], z0=m["z_nr"],
                          predict="on" if mode[0] else "off", dt_max=mode[1], solver=mode[2],
+                         method=mode[3],
                          load=os.getloadavg()[0])
                 rows.append(r)
                 print(r, flush=True)
     cols = [("n", "N"), ("phi", "phi"), ("p0", "p (kappa 0)"), ("kappa_m", "kappa_m"),
             ("predict", "predictor"), ("dt_max", "dt_max"), ("solver", "Newton solver"),
+            ("method", "Newton stage"),
             ("points", "points"), ("wall_s", "wall s"), ("fire_iterations", "FIRE it."),
             ("newton_trials", "Newton steps"), ("worst_fire", "worst FIRE"),
             ("worst_newton", "worst Newton"), ("not_converged", "not conv."),
@@ -104,7 +111,7 @@ def main():
         [f"--n {a.n}", "--kappa " + " ".join(map(str, a.kappa)),
          "--phi " + " ".join(map(str, a.phi)), f"--points {a.points}", f"--max-iter {a.max_iter}",
          f"--predict {a.predict}", "--dt-max " + " ".join(map(str, a.dt_max)),
-         "--solver " + " ".join(a.solver)]
+         "--solver " + " ".join(a.solver), "--method " + " ".join(a.method)]
         + ([f"--tag {a.tag}"] if a.tag else []))
     md = ["# Relaxation along shear curves (cured packings, 2D)", "", f"Command: `{cmd}` "
           f"({time.strftime('%Y-%m-%d %H:%M')}, 2 shared CPU cores).", "",

@@ -156,3 +156,83 @@ def solve(b_: hs.Bonds, rhs: Array, active: Array, method: str = "auto", rtol: f
     if method == "cg":
         return solve_cg(b_, rhs, active, rtol, maxiter)
     raise ValueError(f"method: must be one of 'auto', 'dense', 'cg', got {method!r}")
+
+
+def shifted_solver(b_: hs.Bonds, active: Array, method: str = "auto", maxiter: int = 2000):
+    """Prepare solves of (Q H Q + lam Q) u = Q rhs for damped (Levenberg-Marquardt) Newton.
+
+    Returns ``solve(rhs, lam) -> (u, positive)``: ``positive`` says whether Q H Q + lam Q
+    was found positive definite on range(Q) (dense: the Cholesky factorisation succeeded;
+    cg: no direction of non-positive curvature met, Steihaug's test). The operator is
+    assembled once; each call only refactorises (dense) or reruns CG with the shift, so a
+    caller may raise ``lam`` until ``positive`` at the cost of one factorisation per try.
+    cg solves are inexact (``maxiter`` iterations at most, relative residual 1e-10): every
+    CG iterate of a positive definite system is a descent direction, which is all a damped
+    Newton step needs (Steihaug, SIAM J. Numer. Anal. 20, 626 (1983)).
+    """
+    n, d = active.shape[0], b_.g.shape[-1]
+    if method == "auto":
+        method = "dense" if n * d <= 1200 else "cg"
+    Q = projector(active)
+    if method == "dense":
+        H = hs.dense(b_, n)
+        qv = jax.vmap(lambda col: Q(col.reshape(n, d)).reshape(-1), in_axes=1, out_axes=1)
+        QHQ = qv(qv(H).T).T
+        Qm = qv(jnp.eye(n * d, dtype=H.dtype))
+        scale = jnp.maximum(jnp.mean(jnp.abs(jnp.diag(H))), 1e-300)
+        A0 = QHQ + scale * (jnp.eye(n * d, dtype=H.dtype) - Qm)
+
+        def solve(rhs, lam):
+            L = jnp.linalg.cholesky(A0 + lam * Qm)
+            positive = jnp.all(jnp.isfinite(L))
+            L = jnp.where(positive, L, jnp.eye(n * d, dtype=H.dtype))
+            u = jax.scipy.linalg.cho_solve((L, True), Q(rhs).reshape(-1))
+            return jnp.where(positive, Q(u.reshape(n, d)), 0.0), positive
+
+        return solve
+    if method != "cg":
+        raise ValueError(f"method: must be one of 'auto', 'dense', 'cg', got {method!r}")
+    D = hs.diagonal_blocks(b_, n)
+    eye = jnp.eye(d, dtype=D.dtype)
+
+    def solve(rhs, lam):
+        tr = jnp.trace(D, axis1=-2, axis2=-1)[:, None, None] / d
+        ok = (tr + lam > 0) & active[:, None, None]
+        Dl = D + lam * eye[None]
+        Minv = jnp.where(ok, jnp.linalg.inv(jnp.where(ok, Dl + 1e-14 * tr * eye[None],
+                                                       eye[None])), 0.0)
+
+        def A(u):
+            u = Q(u)
+            return Q(hs.matvec(b_, u)) + lam * u
+
+        def M(r):
+            return Q(jnp.einsum("nkl,nl->nk", Minv, Q(r)))
+
+        b = Q(rhs)
+        tol = 1e-10 * jnp.linalg.norm(b)
+        x = jnp.zeros_like(b)
+        z = M(b)
+        c0 = (x, b, z, z, jnp.vdot(b, z), jnp.asarray(0), jnp.asarray(True))
+
+        def cond(c):
+            x, r, z, p, rz, k, curved = c
+            return (jnp.linalg.norm(r) > tol) & (k < maxiter) & (rz > 0) & curved
+
+        def body(c):
+            x, r, z, p, rz, k, curved = c
+            Ap = A(p)
+            pAp = jnp.vdot(p, Ap)
+            curved = pAp > 0
+            alpha = jnp.where(curved, rz / jnp.where(curved, pAp, 1.0), 0.0)
+            x = x + alpha * p
+            r = r - alpha * Ap
+            z = M(r)
+            rz_new = jnp.vdot(r, z)
+            p = z + (rz_new / jnp.where(rz > 0, rz, 1.0)) * p
+            return x, r, z, p, rz_new, k + 1, curved
+
+        x, r, z, p, rz, k, curved = jax.lax.while_loop(cond, body, c0)
+        return Q(x), curved
+
+    return solve

@@ -17,11 +17,16 @@ Algorithm (each stage a ``lax.while_loop``, so it jits and vmaps):
 1. FIRE (Bitzek et al., PRL 97, 170201 (2006)) from :func:`jax_md.minimize.fire_descent`,
    its step applied as given; its state is created here with float64 dt/alpha (jax-md's
    ``init`` stores them in the smallest dtype that holds the literal, e.g. float16). FIRE
-   runs until mean_F <= newton_rtol * f_s (the basin is found), or convergence.
-2. Newton polish: solve H d = F with the assembled Hessian (:mod:`jaxcomposite.linsolve`,
-   dense or block-Jacobi CG), step R + d, accept if mean_F decreased (otherwise halve, up to
-   4 times; if still no decrease go back to FIRE with a 10x tighter switch). Near a
-   minimum Newton converges quadratically, so 2-4 steps take 1e-7 to 1e-16 relative.
+   runs until mean_F <= switch * f_s (switch starts at newton_rtol), or convergence.
+2. Newton, on the assembled Hessian (:mod:`jaxcomposite.linsolve`, dense or block-Jacobi
+   CG). Default ``newton_method="lm"``: damped (Levenberg-Marquardt) Newton with a
+   trust-region ratio test, (H + lam) d = F with lam raised until H + lam is positive
+   definite, up to ``lm_max`` steps per stage. It needs no FIRE where H is indefinite
+   (saddles, contacts closing, the soft valleys of unjammed kappa_m <= 1e-6 networks during
+   shear jamming), where the undamped step points uphill. ``"line"``: the undamped step
+   with a backtracking line search on the mean force (at most 5 halvings, ``newton_max``
+   steps). Near a minimum both converge quadratically (lam -> 0). A stage that ends
+   unconverged makes the next FIRE stage go 10x closer (switch x 0.1), so the loop ends.
 
 The neighbour list (if any) is checked against its skin at every FIRE iteration and
 Newton step and rebuilt on device; a capacity overflow stops the loop, and the host
@@ -37,8 +42,7 @@ import jax
 import jax.numpy as jnp
 from ._jaxmd import minimize
 
-from . import hessian as hs
-from . import linsolve
+from . import _newton
 from . import neighbors as nb
 from ._state import State
 from .energy import Pairs, energy, hertz_pair, spring_bond
@@ -72,6 +76,9 @@ class RelaxParams(NamedTuple):
     u_floor: float = 1e-20  # per particle, particles only (no springs)
     u_floor_springs: float = 1e-30  # per particle, with springs
     newton_max_step: float = 0.05
+    newton_method: str = "lm"  # "lm": damped (Levenberg-Marquardt) Newton; "line": line search
+    lm_max: int = 400  # damped-Newton steps per stage
+    lm_radius: float = 0.005  # largest trust radius (particle displacement per step, <D>)
 
 
 def _pairs_of(nl, n):
@@ -225,56 +232,8 @@ def _relax_core(state: State, nl, p: RelaxParams):
         ev = ev + (it2 - it) + 1
         return fire.position, fire, nl_, it2, ev, ns, rb, switch, fs, tol
 
-    def newton_stage(c):
-        R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
-
-        def cond(cc):
-            R, nl_, ns_local, ok, mf = cc
-            return ok & (mf > tol) & (ns_local < p.newton_max) & ~overflow_(nl_)
-
-        def body(cc):
-            R, nl_, k, ok, mf = cc
-            pr = pairs_(nl_)
-            b = hs.bonds(state, pr, positions=R)
-            F = hs.bond_forces(b, n)
-            act = jnp.trace(hs.diagonal_blocks(b, n), axis1=-2, axis2=-1) > 0
-            delta, _ = linsolve.solve(b, F, act, method=p.solver, rtol=1e-12)
-
-            # Trust region: no particle moves more than max_step <D> in one Newton step.
-            dmax = jnp.max(jnp.linalg.norm(delta, axis=-1))
-            delta = delta * jnp.minimum(1.0, p.newton_max_step / jnp.maximum(dmax, 1e-300))
-            u0 = energy(state, pr, positions=R)
-            slack = 1e-12 * jnp.abs(u0) + 1e-300
-
-            def try_step(s):
-                Rn = R + s * delta
-                ok = energy(state, pr, positions=Rn) <= u0 + slack
-                mfn = mean_max(force_fn(Rn, pr))[0]
-                return Rn, jnp.where(ok, mfn, jnp.inf)
-
-            def ls_cond(lc):
-                s, Rn, mfn, j = lc
-                return (mfn >= mf) & (j < 5)
-
-            def ls_body(lc):
-                s, Rn, mfn, j = lc
-                s = 0.5 * s
-                Rn, mfn = try_step(s)
-                return s, Rn, mfn, j + 1
-
-            Rn, mfn = try_step(1.0)
-            s, Rn, mfn, j = jax.lax.while_loop(ls_cond, ls_body, (1.0, Rn, mfn, 0))
-            good = mfn < mf
-            R = jnp.where(good, Rn, R)
-            nl2, _ = maybe_update(nl_, R, 0)
-            return R, nl2, k + 1, good, jnp.where(good, mfn, mf)
-
-        mf0, _ = mean_max(force_fn(R, pairs_(nl_)))
-        R, nl_, k, ok, mf = jax.lax.while_loop(cond, body, (R, nl_, 0, jnp.asarray(True), mf0))
-        ev = ev + 6 * k
-        # If Newton stalled, demand FIRE get 10x closer before trying again.
-        switch = jnp.where(ok | (mf <= tol), switch, switch * 0.1)
-        return R, fire, nl_, it, ev, ns + k, rb, switch, fs, tol
+    kit = _newton.Kit(state, n, p, force_fn, mean_max, maybe_update, pairs_, overflow_)
+    newton_stage = _newton.lm_stage if p.newton_method == "lm" else _newton.line_stage
 
     def outer_cond(c):
         R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
@@ -283,7 +242,7 @@ def _relax_core(state: State, nl, p: RelaxParams):
 
     def outer_body(c):
         if p.newton:  # Newton first: from a relaxed state + small affine step it suffices
-            c = newton_stage(c)
+            c = newton_stage(kit, c)
             R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
             fs, tol = scale_tol(R, nl_)
             c = (R, fire, nl_, it, ev, ns, rb, switch, fs, tol)
@@ -320,6 +279,10 @@ def relax(state: State, nl=None, params: RelaxParams | None = None, max_regrow: 
         raise ValueError("atol, rtol: tolerances must be >= 0")
     if p.max_iter < 1:
         raise ValueError(f"max_iter: must be >= 1, got {p.max_iter}")
+    if p.newton_method not in ("lm", "line"):
+        raise ValueError(f"newton_method: must be 'lm' or 'line', got {p.newton_method!r}")
+    if p.lm_max < 1:
+        raise ValueError(f"lm_max: must be >= 1, got {p.lm_max}")
     total = None
     for _ in range(max_regrow + 1):
         state, nl, info = relax_core(state, nl, p)

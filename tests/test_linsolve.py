@@ -80,3 +80,46 @@ def test_bad_method(pack2d):
     b = hs.bonds(pack2d, nb.all_pairs(pack2d.n))
     with pytest.raises(ValueError, match="method"):
         ls.solve(b, jnp.zeros_like(pack2d.positions), jnp.ones((pack2d.n,), bool), method="lu")
+
+
+def _projected_numpy(s, act):
+    n, d = s.positions.shape
+    b = hs.bonds(s, nb.all_pairs(n))
+    H = np.asarray(hs.dense(b, n))
+    Q = ls.projector(jnp.asarray(act))
+    Qm = np.stack([np.asarray(Q(jnp.asarray(e.reshape(n, d)))).reshape(-1)
+                   for e in np.eye(n * d)], 1)
+    return b, H, Qm
+
+
+@pytest.mark.parametrize("method", ["dense", "cg"])
+def test_shifted_solver_detects_indefinite_and_solves(pack2d, method):
+    """(Q H Q + lam Q) u = Q F on pack2d sheared affinely by 0.1 (H indefinite): below
+    -lambda_min(Q H Q) the solver says 'not positive'; above it, u equals numpy's solve."""
+    from jaxcomposite import cell as cl
+
+    s = cl.shear(pack2d, 0.1)
+    n, d = s.positions.shape
+    act = np.ones(n, bool)
+    b, H, Qm = _projected_numpy(s, act)
+    QHQ = Qm @ H @ Qm
+    w = np.linalg.eigvalsh(QHQ)
+    lam_min = w[w != 0].min() if np.any(w < -1e-12) else 0.0
+    assert lam_min < -1e-3
+    F = hs.bond_forces(b, n)
+    solve = jax.jit(lambda lam: ls.shifted_solver(b, jnp.asarray(act), method)(F, lam))
+    _, pos = solve(0.0)
+    assert not bool(pos)
+    lam = -1.5 * lam_min
+    u, pos = solve(lam)
+    assert bool(pos)
+    A = QHQ + lam * Qm + (np.eye(n * d) - Qm)
+    u_ref = Qm @ np.linalg.solve(A, Qm @ np.asarray(F).reshape(-1))
+    assert rel(np.asarray(u).reshape(-1), u_ref) < 1e-8
+    assert float(jnp.vdot(F, u)) > 0  # a descent direction
+
+
+def test_shifted_solver_bad_method(pack2d):
+    b = hs.bonds(pack2d, nb.all_pairs(pack2d.n))
+    with pytest.raises(ValueError, match="method"):
+        ls.shifted_solver(b, jnp.ones((pack2d.n,), bool), method="lu")

@@ -88,10 +88,54 @@ def test_vmap_relax_over_kappa(cured2d):
     assert np.abs(np.asarray(singles[0][0].positions - singles[2][0].positions)).max() > 1e-6
 
 
+def _min_eig(s):
+    """Smallest eigenvalue of the Hessian on the active particles, less the translations."""
+    from jaxcomposite import hessian as hs
+
+    b = hs.bonds(s, nb.all_pairs(s.n))
+    H = np.asarray(hs.dense(b, s.n))
+    act = np.repeat(np.asarray(jnp.trace(hs.diagonal_blocks(b, s.n), axis1=-2, axis2=-1)) > 0,
+                    s.dim)
+    w = np.linalg.eigvalsh(H[np.ix_(act, act)])
+    return w[s.dim:].min(), w.max()
+
+
 def test_relaxed_states_are_force_balanced_minima(pack2d):
+    """Force balance and a positive semi-definite Hessian at fixed cell: a minimum, not a
+    saddle. (G may have either sign: a fixed-cell minimum of a small packing can be
+    unstable to shear.)"""
     r = response(pack2d)
     assert float(r.mean_force) < 5e-13
-    assert float(r.G) > 0
+    lo, hi = _min_eig(pack2d)
+    assert lo > -1e-12 * hi
+
+
+@pytest.mark.parametrize("method", ["lm", "line"])
+def test_relax_from_indefinite_start_reaches_a_minimum(pack2d, method):
+    """From pack2d sheared affinely by 0.1 (Hessian indefinite, lambda_min < -1e-2): both
+    Newton stages end at a force-balanced minimum (Hessian PSD), with lower energy. The damped
+    stage gets there without FIRE (H + lam is kept positive definite)."""
+    s0 = cl.shear(pack2d, 0.1)
+    p = P._replace(newton_method=method)
+    s, _, info = rx.relax(s0, params=p)
+    assert bool(info.converged) and float(info.mean_force) <= 5e-13
+    lo, hi = _min_eig(s)
+    assert lo > -1e-12 * hi
+    assert float(energy_j(s)) < float(energy_j(s0))
+    if method == "lm":
+        assert int(info.iterations) == 0 and int(info.newton_steps) > 1
+
+
+def test_damped_and_line_newton_agree_on_a_smooth_step(cured2d):
+    """A small shear step of a relaxed cured packing has one nearby minimum: both Newton
+    stages find it (positions to 1e-9 <D>)."""
+    s0 = cl.shear(relaxed(cured2d), 1e-4)
+    out = []
+    for method in ("lm", "line"):
+        s, _, info = rx.relax(s0, params=P._replace(newton_method=method))
+        assert bool(info.converged)
+        out.append(np.asarray(s.positions))
+    assert np.abs(out[0] - out[1]).max() < 1e-9
 
 
 def test_bad_params(pack2d):
@@ -99,3 +143,5 @@ def test_bad_params(pack2d):
         rx.relax(pack2d, atol=-1.0)
     with pytest.raises(ValueError, match="max_iter"):
         rx.relax(pack2d, max_iter=0)
+    with pytest.raises(ValueError, match="newton_method"):
+        rx.relax(pack2d, newton_method="bfgs")
