@@ -39,7 +39,7 @@ def packing(n, phi, seed=2):
 
 
 def curve(state, kappa, strains, max_iter, predict=True, dt_max=1.0, solver="auto",
-          method="lm"):
+          method="line"):
     c = jc.cure(state, kappa)
     params = jc.RelaxParams(max_iter=max_iter, dt_max=dt_max, solver=solver,
                            newton_method=method)
@@ -73,9 +73,9 @@ def main():
                     help="FIRE dt_max values to compare (package default 1)")
     ap.add_argument("--solver", nargs="*", default=["auto"], choices=["auto", "dense", "cg"],
                     help="linear solver of the Newton steps (auto: dense for N d <= 1200)")
-    ap.add_argument("--method", nargs="*", default=["lm"], choices=["lm", "line"],
-                    help="Newton stage: damped Newton (lm, package default) or the line-search "
-                         "variant (line)")
+    ap.add_argument("--method", nargs="*", default=["line"], choices=["line", "lm"],
+                    help="Newton stage: line search (line, package default) or damped "
+                         "(Levenberg-Marquardt) Newton (lm)")
     ap.add_argument("--tag", default="", help="results name suffix: shear_path_<tag>.*")
     a = ap.parse_args()
     modes = [(p, dt, sv, mt) for p in {"both": [False, True], "on": [True], "off": [False]}[a.predict]
@@ -116,7 +116,8 @@ def main():
     md = ["# Relaxation along shear curves (cured packings, 2D)", "", f"Command: `{cmd}` "
           f"({time.strftime('%Y-%m-%d %H:%M')}, 2 shared CPU cores).", "",
           "Totals over all strain steps of one curve (schedule 1e-5..0.1, steps <= 2e-3). "
-          "Minimiser: the package default (Newton first, normalised FIRE where Newton "
+          "Minimiser: Newton first (the Newton stage column: line = line search, the package "
+          "default; lm = damped Levenberg-Marquardt Newton), normalised FIRE where Newton "
           "stalls, Newton again); predictor on: each step starts from the tangent "
           "(linear-response) prediction of jaxcomposite.predict, off: from the affine "
           "positions. All modes run on the same packings in one process; a different tau at 0.1 "

@@ -1,16 +1,15 @@
 """Quasi-static protocols as composable steps (SPEC §2, §4).
 
 Quasi-static = affine step of cell and positions, then energy minimisation
-(:func:`jaxcomposite.relax.relax`) to the force tolerance, starting from the affine
-positions: the minimum reached by descent from the affinely deformed state (the damped
-Newton stage keeps each step within a 0.005 <D> trust radius, so in the tests it lands
-where gradient descent lands). ``Context(predict=True)`` starts instead from the tangent
-(linear-response) prediction of :mod:`jaxcomposite.predict`; with the damped Newton stage
-it saves no time (bench_shear_path) and in a plastic event its start, up to 0.05 <D> away,
-can lie in another basin (a 1 % different G in tests/test_design.py), so it is off by
-default. Every protocol here is a host
-loop over one jitted step function (:func:`step`), so a whole strain path compiles once;
-the same step is vmapped over samples / kappa_m in :mod:`jaxcomposite.scan`.
+(:func:`jaxcomposite.relax.relax`) to the force tolerance; by default (``Context.predict``)
+the minimiser starts from the tangent (linear-response) prediction of
+:mod:`jaxcomposite.predict` instead of the affine positions. (With the damped Newton stage,
+``RelaxParams(newton_method="lm")``, prefer ``predict=False``: the prediction, up to 0.05 <D>
+away, can put a plastic step's start in another basin than the one reached by descent
+from the affine positions; it changed G by 1 % in the design re-simulation test.)
+Every protocol here is a host loop over one jitted step function (:func:`step`), so a
+whole strain path compiles once; the same step is vmapped over samples / kappa_m in
+:mod:`jaxcomposite.scan`.
 
 * :func:`compress`        isotropic compression to phi in small steps (from phi_eq);
 * :func:`pure_shear`      pure shear by eps in steps of at most ``deps_max``;
@@ -53,7 +52,7 @@ class Context(NamedTuple):
     method: str = "auto"
     dense_max: int = 128
     skin: float = 0.3
-    predict: bool = False  # start steps from the tangent prediction (jaxcomposite.predict)
+    predict: bool = True  # start each step from the tangent prediction (jaxcomposite.predict)
 
 
 def _step(state: State, nl, F, p: RelaxParams, predict: bool = False, method: str = "auto"):

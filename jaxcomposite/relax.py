@@ -19,14 +19,18 @@ Algorithm (each stage a ``lax.while_loop``, so it jits and vmaps):
    ``init`` stores them in the smallest dtype that holds the literal, e.g. float16). FIRE
    runs until mean_F <= switch * f_s (switch starts at newton_rtol), or convergence.
 2. Newton, on the assembled Hessian (:mod:`jaxcomposite.linsolve`, dense or block-Jacobi
-   CG). Default ``newton_method="lm"``: damped (Levenberg-Marquardt) Newton with a
-   trust-region ratio test, (H + lam) d = F with lam raised until H + lam is positive
-   definite, up to ``lm_max`` steps per stage. It needs no FIRE where H is indefinite
-   (saddles, contacts closing, the soft valleys of unjammed kappa_m <= 1e-6 networks during
-   shear jamming), where the undamped step points uphill. ``"line"``: the undamped step
-   with a backtracking line search on the mean force (at most 5 halvings, ``newton_max``
-   steps). Near a minimum both converge quadratically (lam -> 0). A stage that ends
-   unconverged makes the next FIRE stage go 10x closer (switch x 0.1), so the loop ends.
+   CG). Default ``newton_method="line"``: the undamped step with a backtracking line search
+   on the mean force (at most 5 halvings, ``newton_max`` steps per stage). ``"lm"``: damped
+   (Levenberg-Marquardt) Newton with a trust-region ratio test, (H + lam) d = F with lam
+   raised until H + lam is positive definite and every particle's step within
+   ``lm_radius`` (0.005 <D>), up to ``lm_max`` steps per stage. It needs no FIRE where H is
+   indefinite (saddles, contacts closing, the soft valleys of unjammed kappa_m <= 1e-6
+   networks during shear jamming): on a 2D N = 128 kappa_m = 1e-7 shear curve through shear
+   jamming it took 40 s with every step converged against 158 s and 4 unconverged; at
+   N = 512 its dense factorisations (~0.1 s per step, 30-400 steps per strain step in the
+   shear-jamming window) make it slower than the default (benchmarks/bench_shear_path.py
+   --method). Near a minimum both converge quadratically. A stage that ends unconverged
+   makes the next FIRE stage go 10x closer (switch x 0.1), so the loop ends.
 
 The neighbour list (if any) is checked against its skin at every FIRE iteration and
 Newton step and rebuilt on device; a capacity overflow stops the loop, and the host
@@ -76,7 +80,7 @@ class RelaxParams(NamedTuple):
     u_floor: float = 1e-20  # per particle, particles only (no springs)
     u_floor_springs: float = 1e-30  # per particle, with springs
     newton_max_step: float = 0.05
-    newton_method: str = "lm"  # "lm": damped (Levenberg-Marquardt) Newton; "line": line search
+    newton_method: str = "line"  # "line": line search; "lm": damped (Levenberg-Marquardt)
     lm_max: int = 400  # damped-Newton steps per stage
     lm_radius: float = 0.005  # largest trust radius (particle displacement per step, <D>)
 

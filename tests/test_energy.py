@@ -130,7 +130,13 @@ def test_tau_and_pressure_vs_affine_fd(which, request):
     V = float(cl.volume(s.cell))
     r = response(s, with_G=False)
     h = 1e-5
-    fd_tau = (_affine(s, cl.simple_shear(h, d)) - _affine(s, cl.simple_shear(-h, d))) / (2 * h * V)
+
+    def D(hh):  # central difference, O(hh^2)
+        return (_affine(s, cl.simple_shear(hh, d)) - _affine(s, cl.simple_shear(-hh, d))) / (2 * hh * V)
+
+    # Richardson: O(h^4), so rel 1e-7 holds even where the shear stress is small
+    # against the pressure (|tau| ~ 3e-3 p for pack2d: plain central differences were off by 1e-7)
+    fd_tau = (4 * D(h / 2) - D(h)) / 3
     vir = np.asarray(jax.jit(lambda s: hs.virial(hs.bonds(s, nb.all_pairs(s.n))))(s))
     assert abs(fd_tau) > 1e-8
     assert float(r.tau) == pytest.approx(fd_tau, rel=1e-7)
