@@ -132,7 +132,8 @@ def test_tau_and_pressure_vs_affine_fd(which, request):
     h = 1e-5
 
     def D(hh):  # central difference, O(hh^2)
-        return (_affine(s, cl.simple_shear(hh, d)) - _affine(s, cl.simple_shear(-hh, d))) / (2 * hh * V)
+        up, um = _affine(s, cl.simple_shear(hh, d)), _affine(s, cl.simple_shear(-hh, d))
+        return (up - um) / (2 * hh * V)
 
     # Richardson: O(h^4), so rel 1e-7 holds even where the shear stress is small
     # against the pressure (|tau| ~ 3e-3 p for pack2d: plain central differences were off by 1e-7)
