@@ -95,32 +95,16 @@ def _block_inverse(b_: hs.Bonds, n: int, active: Array) -> Array:
     return jnp.where(ok, jnp.linalg.inv(safe), 0.0)
 
 
-def solve_cg(b_: hs.Bonds, rhs: Array, active: Array, rtol=1e-10, maxiter: int | None = None,
-             x0: Array | None = None):
-    """Block-Jacobi preconditioned CG on Q H Q u = Q rhs (see module docstring)."""
-    n, d = rhs.shape
-    Q = projector(active)
-    Minv = _block_inverse(b_, n, active)
-    maxiter = 20 * n * d if maxiter is None else maxiter
+def _truncated_pcg(A, M, b, x, tol, maxiter):
+    """Preconditioned CG on A x = b from x until |r| <= tol or ``maxiter`` iterations.
 
-    def A(u):
-        return Q(hs.matvec(b_, Q(u)))
-
-    def M(r):
-        return Q(jnp.einsum("nkl,nl->nk", Minv, Q(r)))
-
-    b = Q(rhs)
-    nb = jnp.linalg.norm(b)
-    x = jnp.zeros_like(b) if x0 is None else Q(x0)
+    Stops at the first direction of non-positive curvature (p^T A p <= 0: an indefinite or
+    floppy operator), keeping the iterate so far, as truncated CG does (Steihaug, SIAM J.
+    Numer. Anal. 20, 626 (1983)). Returns (x, iterations, no negative curvature met).
+    """
     r = b - A(x)
     z = M(r)
-    p = z
-    rz = jnp.vdot(r, z)
-    tol = rtol * nb
 
-    # Stops at the first direction of non-positive curvature (p^T A p <= 0: an indefinite
-    # or floppy operator), keeping the iterate so far, as truncated CG does (Steihaug,
-    # SIAM J. Numer. Anal. 20, 626 (1983)); the residual then reports the failure.
     def cond(c):
         x, r, z, p, rz, k, curved = c
         return (jnp.linalg.norm(r) > tol) & (k < maxiter) & (rz > 0) & curved
@@ -138,8 +122,28 @@ def solve_cg(b_: hs.Bonds, rhs: Array, active: Array, rtol=1e-10, maxiter: int |
         p = z + (rz_new / jnp.where(rz > 0, rz, 1.0)) * p
         return x, r, z, p, rz_new, k + 1, curved
 
-    c0 = (x, r, z, p, rz, jnp.asarray(0), jnp.asarray(True))
-    x, r, z, p, rz, k, _ = jax.lax.while_loop(cond, body, c0)
+    c0 = (x, r, z, z, jnp.vdot(r, z), jnp.asarray(0), jnp.asarray(True))
+    x, r, z, p, rz, k, curved = jax.lax.while_loop(cond, body, c0)
+    return x, k, curved
+
+
+def solve_cg(b_: hs.Bonds, rhs: Array, active: Array, rtol=1e-10, maxiter: int | None = None,
+             x0: Array | None = None):
+    """Block-Jacobi preconditioned CG on Q H Q u = Q rhs (see module docstring)."""
+    n, d = rhs.shape
+    Q = projector(active)
+    Minv = _block_inverse(b_, n, active)
+    maxiter = 20 * n * d if maxiter is None else maxiter
+
+    def A(u):
+        return Q(hs.matvec(b_, Q(u)))
+
+    def M(r):
+        return Q(jnp.einsum("nkl,nl->nk", Minv, Q(r)))
+
+    b = Q(rhs)
+    x = jnp.zeros_like(b) if x0 is None else Q(x0)
+    x, k, _ = _truncated_pcg(A, M, b, x, rtol * jnp.linalg.norm(b), maxiter)
     u = Q(x)
     res = _residual(b_, Q, rhs, u)
     return u, SolveInfo(res, k, res <= rtol)
@@ -210,29 +214,8 @@ def shifted_solver(b_: hs.Bonds, active: Array, method: str = "auto", maxiter: i
             return Q(jnp.einsum("nkl,nl->nk", Minv, Q(r)))
 
         b = Q(rhs)
-        tol = 1e-10 * jnp.linalg.norm(b)
-        x = jnp.zeros_like(b)
-        z = M(b)
-        c0 = (x, b, z, z, jnp.vdot(b, z), jnp.asarray(0), jnp.asarray(True))
-
-        def cond(c):
-            x, r, z, p, rz, k, curved = c
-            return (jnp.linalg.norm(r) > tol) & (k < maxiter) & (rz > 0) & curved
-
-        def body(c):
-            x, r, z, p, rz, k, curved = c
-            Ap = A(p)
-            pAp = jnp.vdot(p, Ap)
-            curved = pAp > 0
-            alpha = jnp.where(curved, rz / jnp.where(curved, pAp, 1.0), 0.0)
-            x = x + alpha * p
-            r = r - alpha * Ap
-            z = M(r)
-            rz_new = jnp.vdot(r, z)
-            p = z + (rz_new / jnp.where(rz > 0, rz, 1.0)) * p
-            return x, r, z, p, rz_new, k + 1, curved
-
-        x, r, z, p, rz, k, curved = jax.lax.while_loop(cond, body, c0)
+        x, _, curved = _truncated_pcg(A, M, b, jnp.zeros_like(b), 1e-10 * jnp.linalg.norm(b),
+                                      maxiter)
         return Q(x), curved
 
     return solve
