@@ -18,6 +18,16 @@ Spec keys (types and ranges are checked before any work; unknown keys are errors
     dgamma_max = 2e-3       hs_sweeps = 2000        save_states = [0, -1]
     refine_depth = 2        (halvings of a schedule interval across which G or z_nr jump,
                              see :mod:`jaxcomposite.schedule`; 0 = the log schedule as is)
+
+Solver keys (optional; stored in the spec, and so in its hash, only when given, so that
+files written before they existed keep their identity)::
+
+    newton = "line"         the Newton stage after FIRE: "line" (line search, default) or
+                            "lm" (damped, trust region; RelaxParams.newton_method)
+    predict = true          start each strain step from the tangent prediction
+                            (Context.predict; with "lm" prefer false, see protocols.py)
+
+They override the ``ctx`` given to :func:`run_scan`.
 """
 
 from __future__ import annotations
@@ -45,12 +55,16 @@ DEFAULTS = dict(
     strain_points=30, dgamma_max=2e-3, hs_sweeps=2000, save_states=[0, -1], refine_depth=2,
 )
 
-#: The embedded default of ``jaxcomposite demo``: a small 2D stiffening scan (4 curves;
-#: measured 15 min 40 s on 2 shared CPU cores, preparation and compilation included).
+SOLVER_DEFAULTS = dict(newton="line", predict=True)
+
+#: The embedded default of ``jaxcomposite demo``: a small 2D stiffening scan (4 curves),
+#: relaxed with the damped Newton stage (4x faster than the line search at N = 128
+#: through shear jamming, benchmarks/results/shear_path_lm_n128.md).
 #: phi = 0.84 lies below the jamming point of phi_eq = 0.80 packings at this N, so the
 #: particles shear-jam during the measurement.
 DEMO_SPEC = dict(DEFAULTS, n=128, samples=2, kappa_m=[0.0, 1e-6], strain_points=16,
-                 strain_max=0.2, refine_depth=1, hs_sweeps=500, dgamma_max=5e-3)
+                 strain_max=0.2, refine_depth=1, hs_sweeps=500, dgamma_max=5e-3,
+                 newton="lm", predict=False)
 
 _LISTS = ("phi_eq", "phi", "kappa_m", "pure_shear", "pre_shear", "train_amplitude",
           "post_pure_shear", "directions", "save_states")
@@ -61,10 +75,15 @@ _FLOATS = ("strain_min", "strain_max", "dgamma_max")
 
 def check_spec(spec: dict) -> dict:
     """Fill defaults and validate every key; raise ValueError naming the key."""
-    unknown = sorted(set(spec) - set(DEFAULTS))
+    valid = set(DEFAULTS) | set(SOLVER_DEFAULTS)
+    unknown = sorted(set(spec) - valid)
     if unknown:
-        raise ValueError(f"scan spec: unknown key(s) {unknown}; valid keys: {sorted(DEFAULTS)}")
+        raise ValueError(f"scan spec: unknown key(s) {unknown}; valid keys: {sorted(valid)}")
     s = dict(DEFAULTS, **spec)
+    if "newton" in s and s["newton"] not in ("line", "lm"):
+        raise ValueError(f"scan spec: newton must be 'line' or 'lm', got {s['newton']!r}")
+    if "predict" in s and not isinstance(s["predict"], bool):
+        raise ValueError(f"scan spec: predict must be true or false, got {s['predict']!r}")
     for k in _INTS:
         if isinstance(s[k], bool) or not isinstance(s[k], int):
             raise ValueError(f"scan spec: {k} must be an integer, got {s[k]!r}")
@@ -218,6 +237,15 @@ def merge_parts(out: str, count: int) -> str:
     return out
 
 
+def solver_context(s: dict, ctx: pr.Context = pr.Context()) -> pr.Context:
+    """``ctx`` with the spec's solver keys (``newton``, ``predict``) applied."""
+    if "newton" in s:
+        ctx = ctx._replace(params=ctx.params._replace(newton_method=s["newton"]))
+    if "predict" in s:
+        ctx = ctx._replace(predict=s["predict"])
+    return ctx
+
+
 def _pad_to_devices(kms, ndev):
     """kappa_m list padded (repeating the last value) to a multiple of the device count."""
     return list(kms) + [kms[-1]] * ((-len(kms)) % ndev)
@@ -244,6 +272,7 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
     scan SPEC --merge N``) joins them. Every part resumes on its own.
     """
     s = check_spec(spec)
+    ctx = solver_context(s, ctx)
     batch_curves = (jax.default_backend() != "cpu") if batched == "auto" else bool(batched)
     p_idx, p_cnt = _part(part)
     out = part_path(out, (p_idx, p_cnt))

@@ -21,7 +21,17 @@ import pytest
 
 from jaxcomposite import io
 from jaxcomposite import protocols as pr
-from jaxcomposite.scan import DEFAULTS, check_spec, merge_parts, part_path, run_scan, units
+from jaxcomposite.prepare.cure import cure
+from jaxcomposite.scan import (
+    DEFAULTS,
+    check_spec,
+    merge_parts,
+    part_path,
+    run_scan,
+    solver_context,
+    units,
+)
+from jaxcomposite.schedule import Refine
 
 # n = 40 is the smallest 2D size the hard-sphere stage accepts at phi_eq = 0.80 (box side
 # >= 4 D_max); same n as tests/test_pipeline.py so the MC compiles once per session.
@@ -75,6 +85,8 @@ def reference(tmp_path_factory):
     (dict(n=32), "n"),  # too small for the hard-sphere stage at phi_eq = 0.80
     (dict(train_amplitude=[-0.1]), "train_amplitude"),
     (dict(train_cycles=-1, train_amplitude=[0.1]), "train_cycles"),
+    (dict(newton="bfgs"), "newton"),
+    (dict(predict=1), "predict"),
 ])
 def test_check_spec_rejects_naming_the_key(bad, key):
     with pytest.raises(ValueError, match=rf"\b{key}\b"):
@@ -87,6 +99,29 @@ def test_check_spec_fills_defaults_and_counts_units():
     s = check_spec(SPEC)
     keys = [u[4] for u in units(s)]
     assert len(keys) == N_RUNS == len(set(keys))
+
+
+def test_solver_keys_are_optional_and_reach_the_relaxer(reference, tmp_path):
+    # absent: the spec (and so its hash) is the one of files written before they existed
+    assert "newton" not in check_spec(SPEC) and solver_context(check_spec(SPEC)) == pr.Context()
+    spec = dict(SPEC, samples=1, kappa_m=[1e-5], directions=[1], newton="lm", predict=False)
+    ctx = solver_context(check_spec(spec))
+    assert ctx.params.newton_method == "lm" and ctx.predict is False
+    path = str(tmp_path / "lm.h5")
+    _with_cache(reference, path)
+    run_scan(spec, path, batched=False)
+    (key, attrs, c), = io.iter_runs(path)
+    with io.open_results(path, mode="r") as store:
+        assert store.spec["newton"] == "lm" and store.spec["predict"] is False
+    # the same curve by hand with the damped stage, from the same cached packing
+    cached = [f for f in os.listdir(path + ".cache") if f.endswith("_s0.h5")]
+    packing = io.load_state(os.path.join(path + ".cache", cached[0]), "uncured")
+    sched = pr.log_schedule(SPEC["strain_min"], SPEC["strain_max"], SPEC["strain_points"])
+    ref, _, _ = pr.shear_curve(cure(packing, 1e-5), sched, 1, ctx, refine=Refine(depth=0),
+                               dgamma_max=SPEC["dgamma_max"])
+    assert np.all(c["converged"] == 1)
+    for name in ("tau", "G", "z_nr", "energy"):
+        np.testing.assert_allclose(c[name], np.asarray(ref[name]), rtol=1e-12, atol=1e-20)
 
 
 # ----------------------------------------------------------------- write, resume, refuse
