@@ -24,17 +24,18 @@ import time
 import numpy as np
 
 from _common import RESULTS, md_table, write_results
+from jaxcomposite.prepare import _hs_host
 from jaxcomposite.prepare.hardsphere import count_overlaps, eos_polydisperse, hard_sphere_liquids
 from jaxcomposite.prepare.sizes import sample_diameters
 
 
-def run(dim, n, phi, B, n_sweeps, n_equil, seed0=0, grow_sweeps=None):
+def run(dim, n, phi, B, n_sweeps, n_equil, seed0=0, grow_sweeps=None, workers=None):
     seeds = list(range(seed0, seed0 + B))
     Ds = [sample_diameters(s, n, dim) for s in seeds]
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     res = hard_sphere_liquids(seeds, Ds, phi, dim, n_sweeps=n_sweeps, n_equil_sweeps=n_equil,
-                              grow_sweeps=grow_sweeps)
+                              grow_sweeps=grow_sweeps, workers=workers)
     wall = time.perf_counter() - t0
     for D, (pos, cell, dg) in zip(Ds, res):
         assert dg.n_overlaps == 0 and count_overlaps(pos, D, cell) == 0
@@ -45,12 +46,22 @@ def throughput(quick, rows):
     cases = [(2, 256, 0.80), (2, 1024, 0.80), (2, 4096, 0.80), (3, 512, 0.55), (3, 2048, 0.55)]
     if quick:
         cases = cases[:2]
+    # variants measured side by side: the list-skin policy (LIST_STEPS: the package's
+    # value vs the earlier 6) for one sample, and 1 vs 2 host threads for a batch of 8
+    variants = [(1, None, None), (1, None, 6.0), (8, 1, None), (8, None, None)]
+    default_steps = _hs_host.LIST_STEPS
     for dim, n, phi in cases:
-        for B in (1, 8):
+        for B, workers, steps in variants:
             sweeps = int(np.clip(4e7 / (n * B), 50, 3000)) // (10 if quick else 1)
-            _, dgs, wall, load = run(dim, n, phi, B, sweeps, 20, grow_sweeps=50)
+            _hs_host.LIST_STEPS = default_steps if steps is None else steps
+            try:
+                _, dgs, wall, load = run(dim, n, phi, B, sweeps, 20, grow_sweeps=50,
+                                         workers=workers)
+            finally:
+                _hs_host.LIST_STEPS = default_steps
             rate = sum(d.moves_per_second for d in dgs)
             rows.append(dict(
+                workers=min(workers or os.cpu_count(), B), list_steps=steps or default_steps,
                 dim=dim, n=n, phi=phi, B=B, production_sweeps=float(dgs[0].sweeps[-1]),
                 moves_per_s=rate, moves_per_s_cpu=sum(d.moves_per_cpu_second for d in dgs),
                 accept_d=float(np.mean([d.accept_displacement for d in dgs])),
@@ -112,11 +123,13 @@ def main():
           f"Command: `{cmd}`. Machine: 2 CPU cores shared with other jobs (the "
           "1-minute load average of each row is in `load`; wall-clock rates scale down with "
           "it). Throughput = production trial moves per wall second, compilation excluded; "
-          "batched rows: B samples in one vmapped loop, rate summed over the batch.", ""]
+          "batched rows: B samples in one vmapped loop per host thread (`threads`; the batch is "
+          "split between them), rate summed over the batch. `list steps`: the Verlet skin in "
+          "largest trial steps (`_hs_host.LIST_STEPS`; 6 = the earlier policy).", ""]
     if tp:
         md += ["## Throughput (target >= 7e6 trial moves/s on the 2 cores)", "", md_table(tp, [
-            ("dim", "dim"), ("n", "N"), ("phi", "phi"), ("B", "B"),
-            ("production_sweeps", "prod. sweeps"), ("moves_per_s", "moves/s"),
+            ("dim", "dim"), ("n", "N"), ("phi", "phi"), ("B", "B"), ("workers", "threads"),
+            ("list_steps", "list steps"), ("production_sweeps", "prod. sweeps"), ("moves_per_s", "moves/s"),
             ("moves_per_s_cpu", "moves/s (CPU time)"), ("accept_d", "acc disp"),
             ("accept_s", "acc swap"), ("grow_sweeps", "growth sweeps"),
             ("compile_s", "compile s"), ("load", "load")]), ""]

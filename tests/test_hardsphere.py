@@ -131,7 +131,7 @@ BATCH_KW = dict(n_sweeps=60, n_equil_sweeps=20, grow_sweeps=20, n_snapshots=2)
 def batch_runs():
     seeds = [3, 4, 5]  # seed 4's box holds a different cell grid: a second group
     Ds = [sample_diameters(s, 64, 2) for s in seeds]
-    return seeds, Ds, hard_sphere_liquids(seeds, Ds, 0.7, 2, **BATCH_KW)
+    return seeds, Ds, hard_sphere_liquids(seeds, Ds, 0.7, 2, workers=1, **BATCH_KW)
 
 
 def test_batch_equals_separate_calls(batch_runs):
@@ -151,6 +151,19 @@ def test_batch_equals_separate_calls(batch_runs):
         for snap in dg.snapshots:
             assert count_overlaps(snap, D, cell) == 0
         assert abs(packing_fraction(D, cell) - 0.7) < 1e-12
+
+
+def test_threads_split_the_batch_without_changing_chains(batch_runs):
+    """workers=3: the group of two is split over two threads (batch size 1 each)."""
+    seeds, Ds, batch = batch_runs
+    split = hard_sphere_liquids(seeds, Ds, 0.7, 2, workers=3, **BATCH_KW)
+    assert [r[2].batch_size for r in split] == [1, 1, 1]
+    for (p0, _, d0), (p1, _, d1) in zip(batch, split, strict=True):
+        np.testing.assert_array_equal(p0, p1)
+        np.testing.assert_array_equal(d0.fs, d1.fs)
+        assert (d0.trial_moves, d0.accept_swap) == (d1.trial_moves, d1.accept_swap)
+    with pytest.raises(ValueError, match="workers"):
+        hard_sphere_liquids(seeds, Ds, 0.7, 2, workers=0)
 
 
 def test_trajectory_independent_of_verlet_skin(batch_runs):

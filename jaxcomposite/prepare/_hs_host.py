@@ -20,6 +20,13 @@ from ._hs_analysis import compressibility_from_gaps, count_overlaps, eos_polydis
 from .sizes import packing_fraction
 
 
+#: list skin ~ this many largest trial steps (clipped to what the list grid allows): a build
+#: costs ~4 passes' trials at N = 1024 while the trial cost does not depend on the skin (the
+#: list width K is fixed), so builds are made rare. Measured 2D N = 1024, phi = 0.80:
+#: 3.5e6 trial moves/s with 6, 3.9-4.0e6 with 20-1000 (skin at the grid's limit).
+LIST_STEPS = 24.0
+
+
 class Sample(NamedTuple):
     key: tuple  # (N, dim, n, R): samples with equal keys can share a batch
     seed: int
@@ -165,8 +172,8 @@ def run_group(samples, *, n_sweeps, swap_fraction, progress, n_equil, max_grow_s
         frac = (np.asarray(ctl.npass) - np0) / max(chunk, 1)
         phase_s += dt * frac
         phase_cpu += dc * frac
-        # skin for the current step size (speed only): ~6 steps between list builds
-        sk = np.clip(6.0 * np.asarray(st.delta) * math.sqrt(d), skin_lo, skin_hi)
+        # skin for the current step size (speed only): ~LIST_STEPS steps between builds
+        sk = np.clip(LIST_STEPS * np.asarray(st.delta) * math.sqrt(d), skin_lo, skin_hi)
         pm = pm._replace(skin=jnp.asarray(sk), r_nl=jnp.asarray(dmaxs + sk))
         chunk = int(np.clip(chunk * min(4.0, segment_seconds / max(dt, 1e-3)), 1, 100_000))
         ph = np.asarray(ctl.phase)

@@ -42,8 +42,11 @@ Phys. 53, 471 (1970); Mansoori et al., J. Chem. Phys. 54, 1523 (1971)).
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
 from ._hs_analysis import (
@@ -158,7 +161,7 @@ def _validate(seed, diameters, phi_eq, dim, n_sweeps, swap_fraction):
 
 
 def _check_options(n_equil_sweeps, grow_sweeps, max_grow_sweeps, growth_alpha, target_accept,
-                   record_every, n_z_blocks, n_snapshots, rounds, nbins, skin):
+                   record_every, n_z_blocks, n_snapshots, rounds, nbins, skin, workers=None):
     def pos_int(name, v, lo=1):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
             raise ValueError(f"{name}: must be an integer >= {lo}, got {v!r}")
@@ -182,6 +185,8 @@ def _check_options(n_equil_sweeps, grow_sweeps, max_grow_sweeps, growth_alpha, t
     pos_int("nbins", nbins, 4)
     if not (math.isfinite(float(skin)) and float(skin) > 0):
         raise ValueError(f"skin: must be > 0, got {skin!r}")
+    if workers is not None:
+        pos_int("workers", workers)
 
 
 #: phi_eq / phi_rcp above which growth must slow down, and the e-folding of its duration
@@ -232,8 +237,13 @@ _OPTION_DOC = """
         n_snapshots: production configurations to keep in the diagnostics.
         rounds: trials per cell per colour per pass (default ~ mean cell occupation).
         nbins: bins of the scaled-gap histogram.
-        skin: Verlet-list skin (units of <D>; speed only, never the result).
-        segment_seconds: wall time of one device call between host checks."""
+        skin: smallest Verlet-list skin (units of <D>; speed only, never the chain).
+        segment_seconds: wall time of one device call between host checks.
+        workers: host threads running parts of the batch at once (default: the number of
+            CPU cores on the CPU backend, else 1). The XLA CPU loop of one batch keeps one
+            core busy whatever its size (2D N = 1024: one sample 3.3e6 trial moves/s, two
+            threads 3.0e6 + 3.1e6), so a batch is split into ``workers`` sub-batches;
+            each sample's chain is the same in any split."""
 
 
 def hard_sphere_liquid(seed: int, diameters, phi_eq: float, dim: int, **options):
@@ -261,7 +271,8 @@ def hard_sphere_liquids(seeds, diameters_batch, phi_eq: float, dim: int, *,
                         growth_alpha: float = 0.5, target_accept: float = 0.35,
                         record_every: int | None = None, n_z_blocks: int = 10,
                         n_snapshots: int = 0, rounds: int | None = None, nbins: int = 24,
-                        skin: float = 0.4, segment_seconds: float = 3.0):
+                        skin: float = 0.4, segment_seconds: float = 3.0,
+                        workers: int | None = None):
     """B independent liquids in one jitted, vmapped Monte Carlo loop.
 
     Samples with equal N and equal cell grid run together (others in further groups);
@@ -281,7 +292,7 @@ def hard_sphere_liquids(seeds, diameters_batch, phi_eq: float, dim: int, *,
         raise ValueError(f"seeds: need one seed per diameters array (>= 1), got {len(seeds)} "
                          f"seeds and {len(diameters_batch)} diameter arrays")
     _check_options(n_equil_sweeps, grow_sweeps, max_grow_sweeps, growth_alpha, target_accept,
-                   record_every, n_z_blocks, n_snapshots, rounds, nbins, skin)
+                   record_every, n_z_blocks, n_snapshots, rounds, nbins, skin, workers)
     if grow_sweeps is None:
         grow_sweeps = auto_grow_sweeps(phi_eq, dim) if dim in _RCP else 200
     if max_grow_sweeps is None:
@@ -300,8 +311,21 @@ def hard_sphere_liquids(seeds, diameters_batch, phi_eq: float, dim: int, *,
     groups: dict = {}
     for b, smp in enumerate(samples):
         groups.setdefault(smp.key, []).append(b)
+    if workers is None:
+        workers = (os.cpu_count() or 1) if jax.default_backend() == "cpu" else 1
+    parts = [part for idx in groups.values()
+             for part in np.array_split(idx, min(int(workers), len(idx)))]
     out: list = [None] * len(samples)
-    for idx in groups.values():
-        for b, res in zip(idx, run_group([samples[b] for b in idx], **opts)):
+
+    def work(idx):
+        for b, res in zip(idx, run_group([samples[b] for b in idx], **opts), strict=True):
             out[b] = res
+
+    if len(parts) == 1 or workers == 1:
+        for idx in parts:
+            work(idx)
+    else:
+        with ThreadPoolExecutor(min(int(workers), len(parts))) as ex:
+            for f in [ex.submit(work, idx) for idx in parts]:
+                f.result()  # re-raises a worker's error
     return out
