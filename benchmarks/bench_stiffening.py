@@ -97,7 +97,16 @@ def summarise(paths, dim, a_grid=None):
             ss.append(np.abs(c["strain"])[conv])
             ts.append(tau[conv])
             gs.append(G[conv])
-        ens = analysis.ensemble_mean(xs, ys, n_grid=60) if len(xs) >= 2 else None
+        ens = None
+        spans = sorted((x.min(), x.max()) for x in xs if x.size >= 2 and x.min() > 0)
+        if len(spans) >= 2:  # grid where >= 2 samples overlap, 20 points per decade (a
+            # half-decade window of alpha_max then holds 10 points, n_min = 4)
+            lo = sorted(a for a, _ in spans)[1]
+            hi = sorted(b for _, b in spans)[-2]
+            if hi > lo:
+                grid = np.logspace(np.log10(lo), np.log10(hi),
+                                   max(4, int(np.ceil(20 * np.log10(hi / lo)))))
+                ens = analysis.ensemble_mean(xs, ys, grid=grid)
         ens_am = (analysis.alpha_max(ens.grid[np.isfinite(ens.mean)],
                                      ens.mean[np.isfinite(ens.mean)]).alpha
                   if ens is not None and np.isfinite(ens.mean).sum() >= 4 else np.nan)
