@@ -71,15 +71,26 @@ def main():
                          "positions (off), or run both side by side (default)")
     ap.add_argument("--dt-max", type=float, nargs="*", default=[1.0],
                     help="FIRE dt_max values to compare (package default 1)")
-    ap.add_argument("--solver", nargs="*", default=["auto"], choices=["auto", "dense", "cg"],
-                    help="linear solver of the Newton steps (auto: dense for N d <= 1200)")
+    ap.add_argument("--solver", nargs="*", default=["auto"],
+                    choices=["auto", "dense", "cg", "sparse"],
+                    help="linear solver of the Newton steps (auto: dense for N d <= 1200; "
+                         "sparse: host SuperLU, damped stage only)")
+    ap.add_argument("--combos", nargs="*", default=None, metavar="METHOD:SOLVER",
+                    help="run only these Newton stage / solver pairs (e.g. line:auto "
+                         "lm:sparse) instead of every --method x --solver pair")
     ap.add_argument("--method", nargs="*", default=["line"], choices=["line", "lm"],
                     help="Newton stage: line search (line, package default) or damped "
                          "(Levenberg-Marquardt) Newton (lm)")
     ap.add_argument("--tag", default="", help="results name suffix: shear_path_<tag>.*")
     a = ap.parse_args()
     modes = [(p, dt, sv, mt) for p in {"both": [False, True], "on": [True], "off": [False]}[a.predict]
-             for dt in a.dt_max for sv in a.solver for mt in a.method]
+             for dt in a.dt_max for sv in a.solver for mt in a.method
+             if not (sv == "sparse" and mt == "line")]
+    if a.combos:
+        pairs = [c.split(":") for c in a.combos]
+        modes = [(p, dt, sv, mt) for p in {"both": [False, True], "on": [True],
+                                           "off": [False]}[a.predict]
+                 for dt in a.dt_max for mt, sv in pairs]
     strains = np.geomspace(1e-5, 0.1, a.points)
     rows = []
     for phi in a.phi:
@@ -112,6 +123,7 @@ def main():
          "--phi " + " ".join(map(str, a.phi)), f"--points {a.points}", f"--max-iter {a.max_iter}",
          f"--predict {a.predict}", "--dt-max " + " ".join(map(str, a.dt_max)),
          "--solver " + " ".join(a.solver), "--method " + " ".join(a.method)]
+        + ([f"--combos {' '.join(a.combos)}"] if a.combos else [])
         + ([f"--tag {a.tag}"] if a.tag else []))
     md = ["# Relaxation along shear curves (cured packings, 2D)", "", f"Command: `{cmd}` "
           f"({time.strftime('%Y-%m-%d %H:%M')}, 2 shared CPU cores).", "",

@@ -178,6 +178,8 @@ def shifted_solver(b_: hs.Bonds, active: Array, method: str = "auto", maxiter: i
     if method == "auto":
         method = "dense" if n * d <= 1200 else "cg"
     Q = projector(active)
+    if method == "sparse":
+        return _sparse_shifted(b_, active, Q)
     if method == "dense":
         H = hs.dense(b_, n)
         qv = jax.vmap(lambda col: Q(col.reshape(n, d)).reshape(-1), in_axes=1, out_axes=1)
@@ -195,7 +197,7 @@ def shifted_solver(b_: hs.Bonds, active: Array, method: str = "auto", maxiter: i
 
         return solve
     if method != "cg":
-        raise ValueError(f"method: must be one of 'auto', 'dense', 'cg', got {method!r}")
+        raise ValueError(f"method: must be one of 'auto', 'dense', 'cg', 'sparse', got {method!r}")
     D = hs.diagonal_blocks(b_, n)
     eye = jnp.eye(d, dtype=D.dtype)
 
@@ -217,5 +219,65 @@ def shifted_solver(b_: hs.Bonds, active: Array, method: str = "auto", maxiter: i
         x, _, curved = _truncated_pcg(A, M, b, jnp.zeros_like(b), 1e-10 * jnp.linalg.norm(b),
                                       maxiter)
         return Q(x), curved
+
+    return solve
+
+
+def _sparse_shifted(b_: hs.Bonds, active: Array, Q):
+    """Shifted solves by a sparse factorisation on the host (scipy SuperLU, CPU).
+
+    On range(Q), Q H Q + lam Q equals H + lam on the active degrees of freedom: the
+    translations of the active particles are eigenvectors of H with eigenvalue 0 (inactive
+    particles carry no stiffness), and Q rhs has no component along them, so
+    A = H + lam' I_active + s I_inactive (lam' = max(lam, 1e-14 s), s the mean diagonal) is
+    positive definite exactly when Q H Q + lam' Q is on range(Q), and Q A^-1 Q rhs is its
+    solution. A is factorised with a symmetric fill-reducing ordering and no row pivoting
+    (``diag_pivot_thresh=0``), so the diagonal of U holds the pivots of A = L D L^T and
+    ``positive`` = all pivots > 0 (Sylvester's law of inertia). O(nnz fill) per try instead
+    of the dense O((N d)^3); a ``jax.pure_callback`` (host round trip per call, so meant
+    for CPU; vmapped batches are solved one member after the other).
+    """
+    n, d = active.shape[0], b_.g.shape[-1]
+    out = (jax.ShapeDtypeStruct((n, d), jnp.float64), jax.ShapeDtypeStruct((), jnp.bool_))
+
+    def host(i, j, K, act, rhs, lam):
+        import numpy as np
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import splu
+
+        i, j, K, act = np.asarray(i), np.asarray(j), np.asarray(K), np.asarray(act, bool)
+        rhs, lam = np.asarray(rhs, np.float64), float(lam)
+        on = np.any(K != 0.0, axis=(1, 2))
+        i, j, K = i[on], j[on], K[on]
+        a, c = np.meshgrid(np.arange(d), np.arange(d), indexing="ij")
+        ri, rj = (i[:, None, None] * d + a).ravel(), (j[:, None, None] * d + a).ravel()
+        ci, cj = (i[:, None, None] * d + c).ravel(), (j[:, None, None] * d + c).ravel()
+        kv = K.ravel()
+        rows = np.concatenate([ri, rj, ri, rj])
+        cols = np.concatenate([ci, cj, cj, ci])
+        vals = np.concatenate([kv, kv, -kv, -kv])
+        H = sp.csc_matrix((vals, (rows, cols)), shape=(n * d, n * d))
+        hd = H.diagonal()
+        actd = np.repeat(act, d)
+        s = max(float(np.mean(np.abs(hd[actd]))) if actd.any() else 1.0, 1e-300)
+        shift = np.where(actd, max(lam, 1e-14 * s), s)
+        A = (H + sp.diags(shift)).tocsc()
+        try:
+            lu = splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                      options=dict(SymmetricMode=True))
+        except RuntimeError:  # exactly singular pivot: not positive definite
+            return np.zeros((n, d)), np.bool_(False)
+        piv = lu.U.diagonal()
+        symmetric = np.array_equal(lu.perm_r, lu.perm_c)  # no pivoting off the diagonal
+        if not (symmetric and np.all(np.isfinite(piv)) and np.all(piv > 0)):
+            return np.zeros((n, d)), np.bool_(False)
+        u = lu.solve(rhs.reshape(-1)).reshape(n, d)
+        return u, np.bool_(np.all(np.isfinite(u)))
+
+    def solve(rhs, lam):
+        u, positive = jax.pure_callback(host, out, b_.i, b_.j, b_.K, active, Q(rhs),
+                                        jnp.asarray(lam, jnp.float64),
+                                        vmap_method="sequential")
+        return jnp.where(positive, Q(u), 0.0), positive
 
     return solve

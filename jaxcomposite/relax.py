@@ -76,7 +76,7 @@ class RelaxParams(NamedTuple):
     newton: bool = True
     newton_rtol: float = 1e-3
     newton_max: int = 20
-    solver: str = "auto"
+    solver: str = "auto"  # Newton solves: "auto" | "dense" | "cg" | "sparse" (lm only, host)
     u_floor: float = 1e-20  # per particle, particles only (no springs)
     u_floor_springs: float = 1e-30  # per particle, with springs
     newton_max_step: float = 0.05
@@ -287,6 +287,11 @@ def relax(state: State, nl=None, params: RelaxParams | None = None, max_regrow: 
         raise ValueError(f"newton_method: must be 'lm' or 'line', got {p.newton_method!r}")
     if p.lm_max < 1:
         raise ValueError(f"lm_max: must be >= 1, got {p.lm_max}")
+    if p.solver not in ("auto", "dense", "cg", "sparse"):
+        raise ValueError(f"solver: must be 'auto', 'dense', 'cg' or 'sparse', got {p.solver!r}")
+    if p.solver == "sparse" and p.newton_method != "lm":
+        raise ValueError("solver: 'sparse' (host SuperLU) serves the damped stage only; "
+                         "use newton_method='lm' or solver 'auto' / 'dense' / 'cg'")
     total = None
     for _ in range(max_regrow + 1):
         state, nl, info = relax_core(state, nl, p)

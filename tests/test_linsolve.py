@@ -92,7 +92,7 @@ def _projected_numpy(s, act):
     return b, H, Qm
 
 
-@pytest.mark.parametrize("method", ["dense", "cg"])
+@pytest.mark.parametrize("method", ["dense", "cg", "sparse"])
 def test_shifted_solver_detects_indefinite_and_solves(pack2d, method):
     """(Q H Q + lam Q) u = Q F on pack2d sheared affinely by 0.1 (H indefinite): below
     -lambda_min(Q H Q) the solver says 'not positive'; above it, u equals numpy's solve."""
@@ -110,6 +110,8 @@ def test_shifted_solver_detects_indefinite_and_solves(pack2d, method):
     solve = jax.jit(lambda lam: ls.shifted_solver(b, jnp.asarray(act), method)(F, lam))
     _, pos = solve(0.0)
     assert not bool(pos)
+    if method != "cg":  # factorisations test the inertia exactly (CG only along its path)
+        assert not bool(solve(-0.9 * lam_min)[1]) and bool(solve(-1.1 * lam_min)[1])
     lam = -1.5 * lam_min
     u, pos = solve(lam)
     assert bool(pos)
@@ -117,6 +119,27 @@ def test_shifted_solver_detects_indefinite_and_solves(pack2d, method):
     u_ref = Qm @ np.linalg.solve(A, Qm @ np.asarray(F).reshape(-1))
     assert rel(np.asarray(u).reshape(-1), u_ref) < 1e-8
     assert float(jnp.vdot(F, u)) > 0  # a descent direction
+
+
+def test_sparse_shifted_solver_with_inactive_particles(pack2d):
+    """Inactive (rattler) rows: the sparse solve equals the dense one on range(Q)."""
+    from jaxcomposite import cell as cl
+
+    s = cl.shear(pack2d, 0.01)
+    n = s.positions.shape[0]
+    b = hs.bonds(s, nb.all_pairs(n))
+    act = np.array(jnp.trace(hs.diagonal_blocks(b, n), axis1=-2, axis2=-1) > 0)
+    act[:3] = False  # pretend three particles are rattlers: drop their bonds' stiffness
+    out = np.nonzero(~act)[0]
+    keep = ~(np.isin(np.asarray(b.i), out) | np.isin(np.asarray(b.j), out))
+    b = b._replace(K=b.K * jnp.asarray(keep, jnp.float64)[:, None, None])
+    F = hs.bond_forces(b, n) * jnp.asarray(act, jnp.float64)[:, None]
+    lam = 1e-3
+    ud, pd = ls.shifted_solver(b, jnp.asarray(act), "dense")(F, lam)
+    us, ps = ls.shifted_solver(b, jnp.asarray(act), "sparse")(F, lam)
+    assert bool(pd) == bool(ps)
+    assert rel(np.asarray(us), np.asarray(ud)) < 1e-10
+    assert np.all(np.asarray(us)[~act] == 0)
 
 
 def test_shifted_solver_bad_method(pack2d):

@@ -110,13 +110,13 @@ def test_relaxed_states_are_force_balanced_minima(pack2d):
     assert lo > -1e-12 * hi
 
 
-@pytest.mark.parametrize("method", ["lm", "line"])
-def test_relax_from_indefinite_start_reaches_a_minimum(pack2d, method):
+@pytest.mark.parametrize("method, solver", [("lm", "auto"), ("line", "auto"), ("lm", "sparse")])
+def test_relax_from_indefinite_start_reaches_a_minimum(pack2d, method, solver):
     """From pack2d sheared affinely by 0.1 (Hessian indefinite, lambda_min < -1e-2): both
     Newton stages end at a force-balanced minimum (Hessian PSD), with lower energy. The damped
     stage gets there without FIRE (H + lam is kept positive definite)."""
     s0 = cl.shear(pack2d, 0.1)
-    p = P._replace(newton_method=method)
+    p = P._replace(newton_method=method, solver=solver)
     s, _, info = rx.relax(s0, params=p)
     assert bool(info.converged) and float(info.mean_force) <= 5e-13
     lo, hi = _min_eig(s)
@@ -131,11 +131,12 @@ def test_damped_and_line_newton_agree_on_a_smooth_step(cured2d):
     stages find it (positions to 1e-9 <D>)."""
     s0 = cl.shear(relaxed(cured2d), 1e-4)
     out = []
-    for method in ("lm", "line"):
-        s, _, info = rx.relax(s0, params=P._replace(newton_method=method))
+    for method, solver in (("lm", "auto"), ("line", "auto"), ("lm", "sparse")):
+        s, _, info = rx.relax(s0, params=P._replace(newton_method=method, solver=solver))
         assert bool(info.converged)
         out.append(np.asarray(s.positions))
     assert np.abs(out[0] - out[1]).max() < 1e-9
+    assert np.abs(out[0] - out[2]).max() < 1e-9  # host sparse factorisation == dense
 
 
 def test_bad_params(pack2d):
@@ -145,3 +146,7 @@ def test_bad_params(pack2d):
         rx.relax(pack2d, max_iter=0)
     with pytest.raises(ValueError, match="newton_method"):
         rx.relax(pack2d, newton_method="bfgs")
+    with pytest.raises(ValueError, match="solver"):
+        rx.relax(pack2d, solver="lu")
+    with pytest.raises(ValueError, match="solver.*lm"):
+        rx.relax(pack2d, solver="sparse")  # the line-search stage has no sparse solve
