@@ -173,10 +173,17 @@ def shifted_solver(b_: hs.Bonds, active: Array, method: str = "auto", maxiter: i
     cg solves are inexact (``maxiter`` iterations at most, relative residual 1e-10): every
     CG iterate of a positive definite system is a descent direction, which is all a damped
     Newton step needs (Steihaug, SIAM J. Numer. Anal. 20, 626 (1983)).
+    sparse: host SuperLU (:func:`_sparse_shifted`), exact like dense at O(fill) cost.
+    ``method="auto"``: sparse on the CPU backend (measured 12x faster than dense at N = 128
+    through shear jamming, ``benchmarks/results/shear_path_sparse_n128.md``), else dense
+    for N d <= 1200 and cg above (a host callback per solve would stall an accelerator).
     """
     n, d = active.shape[0], b_.g.shape[-1]
     if method == "auto":
-        method = "dense" if n * d <= 1200 else "cg"
+        if jax.default_backend() == "cpu":
+            method = "sparse"
+        else:
+            method = "dense" if n * d <= 1200 else "cg"
     Q = projector(active)
     if method == "sparse":
         return _sparse_shifted(b_, active, Q)

@@ -110,7 +110,7 @@ def test_relaxed_states_are_force_balanced_minima(pack2d):
     assert lo > -1e-12 * hi
 
 
-@pytest.mark.parametrize("method, solver", [("lm", "auto"), ("line", "auto"), ("lm", "sparse")])
+@pytest.mark.parametrize("method, solver", [("lm", "dense"), ("line", "auto"), ("lm", "sparse")])
 def test_relax_from_indefinite_start_reaches_a_minimum(pack2d, method, solver):
     """From pack2d sheared affinely by 0.1 (Hessian indefinite, lambda_min < -1e-2): both
     Newton stages end at a force-balanced minimum (Hessian PSD), with lower energy. The damped
@@ -131,12 +131,14 @@ def test_damped_and_line_newton_agree_on_a_smooth_step(cured2d):
     stages find it (positions to 1e-9 <D>)."""
     s0 = cl.shear(relaxed(cured2d), 1e-4)
     out = []
-    for method, solver in (("lm", "auto"), ("line", "auto"), ("lm", "sparse")):
+    for method, solver in (("lm", "dense"), ("line", "auto"), ("lm", "sparse")):
         s, _, info = rx.relax(s0, params=P._replace(newton_method=method, solver=solver))
         assert bool(info.converged)
         out.append(np.asarray(s.positions))
     assert np.abs(out[0] - out[1]).max() < 1e-9
     assert np.abs(out[0] - out[2]).max() < 1e-9  # host sparse factorisation == dense
+    s_auto, _, _ = rx.relax(s0, params=P._replace(newton_method="lm"))  # CPU: sparse
+    assert np.abs(np.asarray(s_auto.positions) - out[2]).max() == 0.0
 
 
 def test_bad_params(pack2d):
