@@ -186,6 +186,10 @@ def main():
                     help="log-spaced strains of the fixed-strain ensemble curve (default: the "
                          "union of the recorded strains)")
     ap.add_argument("--suffix", default="", help="appended to the tag (a run of another spec)")
+    ap.add_argument("--kappa", type=float, nargs="+", default=[0.0, 1e-7, 1e-6, 1e-5])
+    ap.add_argument("--newton", choices=["line", "lm"], default=None,
+                    help="Newton stage (spec key; lm also turns the tangent predictor off, "
+                         "as the demo does)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--summarise-only", action="store_true",
                     help="re-analyse an existing results file, run nothing")
@@ -193,9 +197,11 @@ def main():
     if a.quick:
         a.n, a.samples, a.hs_sweeps, a.points = 64, 2, 300, 12
     spec = dict(dim=2, n=a.n, samples=a.samples, seed=a.seed, phi_eq=[a.phi_eq], phi=[a.phi],
-                kappa_m=[0.0, 1e-7, 1e-6, 1e-5], strain_min=a.strain_min,
+                kappa_m=list(a.kappa), strain_min=a.strain_min,
                 strain_max=a.strain_max, strain_points=a.points, hs_sweeps=a.hs_sweeps,
                 dgamma_max=a.dgamma_max, refine_depth=a.refine_depth)
+    if a.newton:
+        spec.update(newton=a.newton, predict=a.newton != "lm")
     tag = f"n{a.n}_s{a.samples}_phieq{a.phi_eq:g}_phi{a.phi:g}" + (f"_seed{a.seed}" if a.seed else "")
     tag += f"_{a.suffix}" if a.suffix else ""
     out_dir = os.path.join(HERE, "results")
