@@ -58,8 +58,8 @@ DEFAULTS = dict(
 SOLVER_DEFAULTS = dict(newton="line", predict=True)
 
 #: The embedded default of ``jaxcomposite demo``: a small 2D stiffening scan (4 curves),
-#: relaxed with the damped Newton stage (4x faster than the line search at N = 128
-#: through shear jamming, benchmarks/results/shear_path_lm_n128.md).
+#: relaxed with the damped Newton stage (sparse factorisations on CPU; timings in
+#: benchmarks/results/demo.md).
 #: phi = 0.84 lies below the jamming point of phi_eq = 0.80 packings at this N, so the
 #: particles shear-jam during the measurement.
 DEMO_SPEC = dict(DEFAULTS, n=128, samples=2, kappa_m=[0.0, 1e-6], strain_points=16,
