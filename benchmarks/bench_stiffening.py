@@ -212,6 +212,8 @@ def main():
     jpath = os.path.join(out_dir, f"stiffening_{tag}.json")
     if a.summarise_only:
         wall = json.load(open(jpath))["wall_s"] if os.path.exists(jpath) else float("nan")
+        with io.open_results(path, mode="r") as store:  # the spec the curves were run with
+            spec = store.spec
     else:
         from jaxcomposite.protocols import Context
         from jaxcomposite.relax import RelaxParams
