@@ -55,7 +55,8 @@ DEFAULTS = dict(
     strain_points=30, dgamma_max=2e-3, hs_sweeps=2000, save_states=[0, -1], refine_depth=2,
 )
 
-SOLVER_DEFAULTS = dict(newton="line", predict=True)
+#: optional solver keys (defaults: RelaxParams.newton_method, Context.predict)
+SOLVER_KEYS = ("newton", "predict")
 
 #: The embedded default of ``jaxcomposite demo``: a small 2D stiffening scan (4 curves),
 #: relaxed with the damped Newton stage (sparse factorisations on CPU; timings in
@@ -75,7 +76,7 @@ _FLOATS = ("strain_min", "strain_max", "dgamma_max")
 
 def check_spec(spec: dict) -> dict:
     """Fill defaults and validate every key; raise ValueError naming the key."""
-    valid = set(DEFAULTS) | set(SOLVER_DEFAULTS)
+    valid = set(DEFAULTS) | set(SOLVER_KEYS)
     unknown = sorted(set(spec) - valid)
     if unknown:
         raise ValueError(f"scan spec: unknown key(s) {unknown}; valid keys: {sorted(valid)}")

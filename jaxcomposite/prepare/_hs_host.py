@@ -22,8 +22,8 @@ from .sizes import packing_fraction
 
 #: list skin ~ this many largest trial steps (clipped to what the list grid allows): a build
 #: costs ~4 passes' trials at N = 1024 while the trial cost does not depend on the skin (the
-#: list width K is fixed), so builds are made rare. Measured 2D N = 1024, phi = 0.80:
-#: 3.5e6 trial moves/s with 6, 3.9-4.0e6 with 20-1000 (skin at the grid's limit).
+#: list width K is fixed), so builds are made rare. Measured 2D phi = 0.80, one sample:
+#: 3.5e6 -> 4.0e6 trial moves/s at N = 1024 for 6 -> 24 (benchmarks/results/hardsphere.md).
 LIST_STEPS = 24.0
 
 

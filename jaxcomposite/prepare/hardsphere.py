@@ -241,9 +241,9 @@ _OPTION_DOC = """
         segment_seconds: wall time of one device call between host checks.
         workers: host threads running parts of the batch at once (default: the number of
             CPU cores on the CPU backend, else 1). The XLA CPU loop of one batch keeps one
-            core busy whatever its size (2D N = 1024: one sample 3.3e6 trial moves/s, two
-            threads 3.0e6 + 3.1e6), so a batch is split into ``workers`` sub-batches;
-            each sample's chain is the same in any split."""
+            core busy whatever its size (2D N = 1024, a batch of 8: 3.0e6 trial moves/s on
+            one thread, 5.5e6 on two; ``benchmarks/results/hardsphere.md``), so a batch is
+            split into ``workers`` sub-batches; each sample's chain is the same in any split."""
 
 
 def hard_sphere_liquid(seed: int, diameters, phi_eq: float, dim: int, **options):
