@@ -111,12 +111,25 @@ def summarise(paths, dim, a_grid=None):
                                      ens.mean[np.isfinite(ens.mean)]).alpha
                   if ens is not None and np.isfinite(ens.mean).sum() >= 4 else np.nan)
 
-        st_am = np.nan
-        if len(ss) >= 2:  # the ensemble curve at fixed strain: (<tau>(Gamma), <G>(Gamma))
-            sa = analysis.strain_average(ss, {"tau": ts, "G": gs}, n_grid=a_grid)
-            good = (sa.mean["tau"] > 0) & (sa.mean["G"] > 0)
-            if good.sum() >= 4:
-                st_am = analysis.alpha_max(sa.mean["tau"][good], sa.mean["G"][good]).alpha
+        st_am, st_sem = np.nan, np.nan
+        if len(ss) >= 2:  # the ensemble curve at fixed strain: (<tau>(Gamma), <G>(Gamma)),
+            # its standard error by bootstrap over the samples (a max over windows of an
+            # average curve has no closed-form error)
+            def strain_avg_alpha(members):
+                try:
+                    sa = analysis.strain_average([m[0] for m in members],
+                                                 {"tau": [m[1] for m in members],
+                                                  "G": [m[2] for m in members]},
+                                                 n_grid=a_grid)
+                except ValueError:  # a resample whose members share no strain range
+                    return np.nan
+                good = (sa.mean["tau"] > 0) & (sa.mean["G"] > 0)
+                if good.sum() < 4:
+                    return np.nan
+                return analysis.alpha_max(sa.mean["tau"][good], sa.mean["G"][good]).alpha
+
+            bs = analysis.bootstrap(strain_avg_alpha, list(zip(ss, ts, gs)), n_boot=200)
+            st_am, st_sem = bs.value, bs.sem
 
         def ms(v):
             v = np.asarray(v, float)
@@ -130,6 +143,7 @@ def summarise(paths, dim, a_grid=None):
                          alpha_max=am_mean, alpha_sem=am_sem, alphas=alphas,
                          alpha_max_ensemble=float(ens_am),
                          alpha_max_strain_avg=float(st_am),
+                         alpha_max_strain_avg_sem=float(st_sem),
                          alpha_high=hi_mean, alpha_high_sem=hi_sem,
                          gamma_sj=g_mean, gamma_sj_sem=g_sem,
                          tau_iso=float(np.nanmean(t_iso)) if np.isfinite(t_iso).any() else np.nan,
@@ -147,7 +161,7 @@ def table(rows, tag, wall):
              "Per kappa_m over samples (mean +- standard error). jammed@0 = kappa_m = 0 "
              "samples already jammed at Gamma = 0 (p > 0, z_nr >= 2d - 0.1).", "",
              "| kappa_m | samples | jammed@0 | alpha_max | alpha_max (mean G at common tau) | "
-             "alpha_max (mean curve at common strain) | "
+             "alpha_max (mean curve at common strain, bootstrap SE) | "
              "alpha high-stress branch | Gamma_SJ | tau~ at z_iso | U_na2 peak | z_nr at peak "
              "| G/(kappa U_na2/2) below z_iso | unconverged steps (package / paper criterion) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -155,7 +169,7 @@ def table(rows, tag, wall):
         lines.append(
             f"| {r['kappa_m']:g} | {r['samples']} | {r['jammed_at_rest']} | "
             f"{f.format(r['alpha_max'], r['alpha_sem'])} | {r['alpha_max_ensemble']:.2f} | "
-            f"{r.get('alpha_max_strain_avg', float('nan')):.2f} | "
+            f"{f.format(r.get('alpha_max_strain_avg', np.nan), r.get('alpha_max_strain_avg_sem', np.nan))} | "
             f"{f.format(r['alpha_high'], r['alpha_high_sem'])} | "
             + (f"{r['gamma_sj']:.4f} +- {r['gamma_sj_sem']:.4f}" if r['kappa_m'] == 0 else "-")
             + f" | {r['tau_iso']:.2e} | {r['U_na2_peak']:.3g} | "

@@ -1,5 +1,6 @@
-"""Ensemble statistics over samples: NaN-aware mean and standard error, and sample
-averages of curves y_k(x) interpolated onto a common (log-spaced) grid.
+"""Ensemble statistics over samples: NaN-aware mean and standard error, sample
+averages of curves y_k(x) interpolated onto a common (log-spaced) grid, and bootstrap
+standard errors of statistics that are not means.
 
 Public names are re-exported by :mod:`jaxcomposite.analysis`.
 """
@@ -145,3 +146,50 @@ def strain_average(strains, curves: dict, grid=None, n_grid: int | None = None) 
                             grid=grid, log=True, logy=False, min_count=len(S))
         means[name], sems[name] = res.mean, res.sem
     return StrainAverage(grid, means, sems, len(S))
+
+
+class Bootstrap(NamedTuple):
+    value: float  #: the statistic of the full ensemble
+    sem: float  #: its standard error: std (ddof=1) over the bootstrap replicas
+    replicas: np.ndarray  #: (n_boot,) the statistic of each resampled ensemble (NaN kept)
+
+
+def bootstrap(statistic, samples, n_boot: int = 400, seed: int = 0) -> Bootstrap:
+    """Standard error of an ensemble statistic by resampling samples with replacement.
+
+    For statistics that are not a mean over samples - the largest half-decade exponent of
+    the ensemble curve, say, which is a maximum over windows of a curve averaged over
+    samples - there is no closed-form error; the nonparametric bootstrap (Efron &
+    Tibshirani, *An Introduction to the Bootstrap*, 1993, ch. 6) draws K of the K samples
+    with replacement ``n_boot`` times and takes the spread of the statistic over these
+    resampled ensembles. Replicas where the statistic is not finite (e.g. a resample of
+    one distinct sample that covers too short a range) are kept as NaN in ``replicas`` and
+    left out of ``sem``.
+
+    Args:
+        statistic: callable taking a list of samples (any objects) and returning a float.
+        samples: sequence of K >= 2 samples (e.g. per-sample curves).
+        n_boot: number of resampled ensembles (>= 2).
+        seed: seed of the resampling (numpy ``default_rng``): the result is reproducible.
+    Returns:
+        :class:`Bootstrap` (value, sem, replicas).
+
+    Example:
+        >>> import numpy as np
+        >>> x = list(np.random.default_rng(1).normal(size=400))
+        >>> b = bootstrap(lambda s: float(np.mean(s)), x, n_boot=2000)
+        >>> bool(abs(b.sem / (np.std(x, ddof=1) / 20) - 1) < 0.1)  # ~ the SEM of a mean
+        True
+    """
+    samples = list(samples)
+    if len(samples) < 2:
+        raise ValueError(f"samples: need >= 2 samples for a bootstrap, got {len(samples)}")
+    if int(n_boot) < 2:
+        raise ValueError(f"n_boot: need >= 2 resamples, got {n_boot}")
+    value = float(statistic(samples))
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(samples), size=(int(n_boot), len(samples)))
+    reps = np.array([float(statistic([samples[i] for i in row])) for row in idx])
+    fin = reps[np.isfinite(reps)]
+    sem = float(np.std(fin, ddof=1)) if fin.size >= 2 else float("nan")
+    return Bootstrap(value, sem, reps)

@@ -23,7 +23,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ._ensemble import Bootstrap as Bootstrap
 from ._ensemble import EnsembleMean as EnsembleMean
+from ._ensemble import bootstrap as bootstrap
 from ._ensemble import ensemble_mean as ensemble_mean
 from ._ensemble import StrainAverage as StrainAverage
 from ._ensemble import mean_sem as mean_sem

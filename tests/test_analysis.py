@@ -219,6 +219,40 @@ def test_mean_sem():
     assert m == 5.0 and np.isnan(s)
 
 
+def test_bootstrap_sem_of_a_mean_and_of_an_ensemble_exponent():
+    rng = np.random.default_rng(7)
+    x = list(rng.normal(size=50))
+    b = an.bootstrap(lambda s: float(np.mean(s)), x, n_boot=4000, seed=3)
+    assert b.value == pytest.approx(np.mean(x), rel=1e-14)
+    # the bootstrap SE of a mean -> std(ddof=0)/sqrt(K); 4000 replicas: ~1.1% spread
+    assert b.sem == pytest.approx(np.std(x) / np.sqrt(50), rel=0.05)
+    again = an.bootstrap(lambda s: float(np.mean(s)), x, n_boot=4000, seed=3)
+    np.testing.assert_array_equal(again.replicas, b.replicas)  # seeded: reproducible
+    assert an.bootstrap(lambda s: float(np.mean(s)), [2.0] * 5, n_boot=50).sem == 0.0
+    # the ensemble curve of samples G_k = d_k tau^(3/2) at fixed strain is a 3/2 power law
+    # whatever the resample: alpha 3/2 with zero spread; exponents a_k scattered: SE > 0
+    g = np.geomspace(1e-4, 1e-1, 41)
+
+    def alpha(members):
+        sa = an.strain_average([g] * len(members), {"tau": [g**2] * len(members),
+                                                    "G": [m(g) for m in members]}, grid=g)
+        return an.alpha_max(sa.mean["tau"], sa.mean["G"]).alpha
+
+    same = an.bootstrap(alpha, [lambda s, d=d: d * s**3 for d in (1.0, 2.0, 5.0)], n_boot=40)
+    assert same.value == pytest.approx(1.5, abs=1e-9) and same.sem < 1e-9
+    spread = an.bootstrap(alpha, [lambda s, a=a: s ** (2 * a) for a in (1.2, 1.5, 1.8)],
+                          n_boot=200)
+    assert 0.02 < spread.sem < 0.5 and np.isfinite(spread.replicas).all()
+    # NaN replicas are kept, and left out of the SE
+    nan_some = an.bootstrap(lambda s: np.nan if s.count(0.0) > 1 else 1.0, [0.0, 1.0, 2.0],
+                            n_boot=100)
+    assert np.isnan(nan_some.replicas).any() and nan_some.sem == 0.0
+    with pytest.raises(ValueError, match="samples"):
+        an.bootstrap(np.mean, [1.0])
+    with pytest.raises(ValueError, match="n_boot"):
+        an.bootstrap(np.mean, [1.0, 2.0], n_boot=1)
+
+
 def test_summarise_curve():
     tau, G = synth(noise=0.0)
     strain = np.cumsum(np.ones_like(tau))

@@ -37,20 +37,18 @@ def test_protocol_gradient_matches_fd(fixture, request):
     for k in ("phi", "eps", "gamma_prep", "amplitude", "kappa_m", "eps_post"):
         h = min(1e-5 * max(abs(theta[k]), 1e-3), 1e-2 * margin)
 
-        def D(hh):
-            tp, tm = dict(theta), dict(theta)
-            tp[k] += hh
-            tm[k] -= hh
-            (lp, ep), (lm, em) = _loss(tp, packs, obj), _loss(tm, packs, obj)
-            return (lp - lm) / (2 * hh)
-
-        fd = (4 * D(h / 2) - D(h)) / 3
+        # one central difference: its O(h^2) truncation (h ~ 1e-5 relative) is far below
+        # the relaxation noise / h (measured: worst 4e-8 relative over both fixtures)
+        tp, tm = dict(theta), dict(theta)
+        tp[k] += h
+        tm[k] -= h
+        fd = (_loss(tp, packs, obj)[0] - _loss(tm, packs, obj)[0]) / (2 * h)
         if k == "amplitude":
             # an elastic (smooth) training cycle returns to the same minimum: d/dA = 0
             assert abs(float(g[k])) <= 1e-6 * gmax and abs(fd) <= 1e-5 * gmax, (g[k], fd)
             continue
         err = abs(float(g[k]) - fd) / abs(fd)
-        assert err <= 1e-5, (fixture, k, float(g[k]), fd, err)
+        assert err <= 1e-6, (fixture, k, float(g[k]), fd, err)
 
 
 def test_spring_weight_field_gradient(pack2d):

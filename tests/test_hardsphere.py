@@ -166,6 +166,45 @@ def test_threads_split_the_batch_without_changing_chains(batch_runs):
         hard_sphere_liquids(seeds, Ds, 0.7, 2, workers=0)
 
 
+def test_continued_chain_equals_one_long_run():
+    """M + M production sweeps in two calls (``start=`` the first call's chain) end where
+    one call of 2M sweeps ends, bit for bit: the chunks of a resumable equilibration are
+    one Markov chain."""
+    import math
+
+    from jaxcomposite.prepare import _hs_host, hardsphere
+
+    seeds, N, phi = [3, 5], 64, 0.7
+    Ds = [sample_diameters(s, N, 2) for s in seeds]
+    n = hardsphere._validate(seeds[0], Ds[0], phi, 2, 1, 0.2)[-1]
+    mpp = _hs_host.moves_per_pass_estimate(N, n, 2, max(1, round(N / n**2)))
+    # pass counts ceil(2 M N / mpp) == 2 ceil(M N / mpp) (one record per pass)
+    M = next(m for m in range(30, 400) if math.ceil(2 * m * N / mpp) == 2 * math.ceil(m * N / mpp))
+    kw = dict(n_equil_sweeps=20, grow_sweeps=20, record_every=1, workers=1)
+    one = hard_sphere_liquids(seeds, Ds, phi, 2, n_sweeps=2 * M, **kw)
+    first = hard_sphere_liquids(seeds, Ds, phi, 2, n_sweeps=M, **kw)
+    second = hard_sphere_liquids(seeds, Ds, phi, 2, n_sweeps=M, start=[r[2].chain for r in first],
+                                 **kw)
+    for D, (p1, _, d1), (_, _, da), (p2, c2, db) in zip(Ds, one, first, second, strict=True):
+        np.testing.assert_array_equal(p2, p1)
+        np.testing.assert_array_equal(db.chain.s, d1.chain.s)
+        np.testing.assert_array_equal(db.chain.rng, d1.chain.rng)
+        assert da.trial_moves + db.trial_moves == d1.trial_moves
+        assert db.n_grow_sweeps == 0 and db.n_equil_sweeps == 0  # straight to production
+        assert db.step_size == da.step_size == d1.step_size  # the frozen step is kept
+        assert db.n_overlaps == 0 and count_overlaps(p2, D, c2) == 0
+    ch = first[0][2].chain
+    with pytest.raises(ValueError, match="start"):  # one chain for two samples
+        hard_sphere_liquids(seeds, Ds, phi, 2, n_sweeps=M, start=[ch])
+    with pytest.raises(ValueError, match="overlaps"):  # the chain at a denser phi_eq
+        hard_sphere_liquid(seeds[0], Ds[0], 0.8, 2, n_sweeps=M, start=[ch])
+    with pytest.raises(ValueError, match="permutation"):
+        hard_sphere_liquid(seeds[0], Ds[0], phi, 2, n_sweeps=M,
+                           start=[ch._replace(lab=np.zeros(N, np.int32))])
+    with pytest.raises(ValueError, match="HSChain"):
+        hard_sphere_liquid(seeds[0], Ds[0], phi, 2, n_sweeps=M, start=[(1, 2)])
+
+
 def test_trajectory_independent_of_verlet_skin(batch_runs):
     """The skin (and so the list capacity and rebuild times) is a speed knob only."""
     seeds, Ds, batch = batch_runs

@@ -2,6 +2,7 @@
 Carlo, compression, training deformations, Voronoi curing."""
 
 from .cure import voronoi_neighbors as voronoi_neighbors
+from .hardsphere import HSChain as HSChain
 from .hardsphere import HSDiagnostics as HSDiagnostics
 from .hardsphere import count_overlaps as count_overlaps
 from .hardsphere import hard_sphere_liquid as hard_sphere_liquid

@@ -33,6 +33,7 @@ class Sample(NamedTuple):
     D: np.ndarray  # (N,) target diameters (input order = labels)
     L: float
     state: kr.MCState  # unbatched initial state (numpy leaves)
+    resumed: bool  # continues a chain: starts in production (phase 2)
     prm: tuple  # (skin, r_nl, h_cap, rate, hist_dx, kvec, delta_max)
     nb: int  # list grid this sample allows
     mean_nbrs: float  # expected Verlet neighbours per particle at the largest skin
@@ -60,7 +61,11 @@ def _lattice(N, d, rng):
     return (g + 0.5) / m, m
 
 
-def setup_sample(seed, d, D, phi, q, L, n, *, rounds, nbins, skin, grow_sweeps) -> Sample:
+def setup_sample(seed, d, D, phi, q, L, n, *, rounds, nbins, skin, grow_sweeps,
+                 start=None) -> Sample:
+    """Set-up of one sample: a random lattice at reduced diameters (growth to phi_eq
+    follows), or, with ``start`` (a validated HSChain), the chain's configuration at the
+    target diameters with its step and random stream (no growth: production at once)."""
     N = len(D)
     mean_occ = N / n**d
     R = int(rounds) if rounds is not None else max(1, int(round(mean_occ)))
@@ -78,9 +83,14 @@ def setup_sample(seed, d, D, phi, q, L, n, *, rounds, nbins, skin, grow_sweeps) 
     r_nl = dmax + sk
     pps = max(1, round(N / max(1.0, moves_per_pass_estimate(N, n, d, R))))
     rate = math.log(1.0 / lam0) / max(1, grow_sweeps * pps) if lam0 < 1 else 0.0
+    delta0 = min(0.1 * L / n, 0.5 * (L / nb - dmax) / (4.0 * math.sqrt(d)))
+    rng0 = np.array([_seed_word(seed), 0], np.uint64)
+    if start is not None:  # continue a chain: its positions, labels, step and stream
+        s0, perm, lam0 = np.asarray(start.s, np.float64), np.asarray(start.lab), 1.0
+        delta0, rng0 = float(start.delta), np.asarray(start.rng, np.uint64)
     st = kr.MCState(
         s=s0, D=lam0 * D[perm], lab=perm.astype(np.int32), L=np.float64(L),
-        delta=np.float64(min(0.1 * L / n, 0.5 * (L / nb - dmax) / (4.0 * math.sqrt(d)))), rng=np.array([_seed_word(seed), 0], np.uint64),
+        delta=np.float64(delta0), rng=rng0,
         counts=np.zeros(5, np.int64), nbr=np.zeros((N, 1), np.int32), s_ref=s0,
         far=np.float64(0.0), skin=np.float64(0.0), u=np.zeros((N, d)),
         overflow=np.bool_(False))
@@ -89,7 +99,7 @@ def setup_sample(seed, d, D, phi, q, L, n, *, rounds, nbins, skin, grow_sweeps) 
     # step cap: < half a cell, and a quarter of the largest skin over sqrt(d) (else the
     # list is rebuilt every few trials at low density)
     delta_max = min(0.45 * L / n, (L / nb - dmax) / (4.0 * math.sqrt(d)))
-    return Sample((N, d, n, R), seed, D, float(L), st,
+    return Sample((N, d, n, R), seed, D, float(L), st, start is not None,
                   (sk, r_nl, 0.5 * sk, rate, xi_max / nbins, 2.0 * math.pi / float(D.mean()),
                    delta_max), nb, N / L**d * vol)
 
@@ -103,7 +113,7 @@ def run_group(samples, *, n_sweeps, swap_fraction, progress, n_equil, max_grow_s
               growth_alpha, target_accept, record_every, n_z_blocks, n_snapshots, nbins,
               segment_seconds):
     """Run samples sharing a key as one batch; returns [(positions, cell, HSDiagnostics)]."""
-    from .hardsphere import HSDiagnostics, _tau
+    from .hardsphere import HSChain, HSDiagnostics, _tau
 
     t_start = time.perf_counter()
     N, d, n, R = samples[0].key
@@ -134,6 +144,9 @@ def run_group(samples, *, n_sweeps, swap_fraction, progress, n_equil, max_grow_s
     dmaxs = np.array([float(s.D.max()) for s in samples])
     st = _stack([s.state for s in samples])
     ctl = _stack([hr.init_ctl(N, d, n_rec, nbins, len(snap_k))] * B)
+    # continued chains start in production (phase 2) with their frozen step
+    ctl = ctl._replace(phase=jnp.asarray(np.array([2 if s.resumed else 0 for s in samples],
+                                                  np.int32)))
     static = dict(n=n, R=R, nb=nb, Mb=Mb, K=K, nbins=nbins)
     t_c = time.perf_counter()
 
@@ -235,6 +248,8 @@ def run_group(samples, *, n_sweeps, swap_fraction, progress, n_equil, max_grow_s
             snapshots=cn.snaps[i] if len(snap_k) else np.zeros((0, N, d)),
             phase_seconds=phase_s[i].copy(),
             moves_per_cpu_second=float(prod_moves / max(phase_cpu[i, 2], 1e-9)),
-            compile_seconds=compile_s, n_list_builds=int(stn.counts[i][4]), batch_size=B)
+            compile_seconds=compile_s, n_list_builds=int(stn.counts[i][4]), batch_size=B,
+            chain=HSChain(stn.s[i].copy(), stn.lab[i].astype(np.int32).copy(),
+                          float(stn.delta[i]), stn.rng[i].astype(np.uint64).copy()))
         out.append((pos, cell, diag))
     return out

@@ -126,7 +126,10 @@ def mc_pass(st, active, pm, sc, *, n, R, nb, Mb, K):
     dim = st.s.shape[-1]
     T = (2**dim) * R
     s0 = st.s
+    rng0 = st.rng
     plan, st = jax.vmap(partial(kr.plan_pass, n=n, R=R))(st)
+    # a finished sample's stream stays where its chain ended (a continuation resumes it)
+    st = st._replace(rng=jnp.where(active[:, None], st.rng, rng0))
     rnd = jax.vmap(partial(kr.trial_round, n=n, R=R), in_axes=(0, 0, None, None, 0))
     zero = jnp.zeros_like(pm.skin)
 

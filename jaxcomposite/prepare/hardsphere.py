@@ -59,6 +59,7 @@ from .sizes import _check_diameters, _check_dim, cell_for_phi
 
 __all__ = [
     "PHI_EQ_MAX",
+    "HSChain",
     "HSDiagnostics",
     "compressibility_from_gaps",
     "count_overlaps",
@@ -72,6 +73,24 @@ __all__ = [
 #: fcc 3D pi/sqrt(18)). A polydisperse *fluid* cannot be prepared near them in practice;
 #: the growth stage raises RuntimeError if phi_eq is not reached.
 PHI_EQ_MAX = {2: math.pi / math.sqrt(12.0), 3: math.pi / math.sqrt(18.0)}
+
+
+class HSChain(NamedTuple):
+    """The Markov chain's state at the end of a run (numpy leaves): pass it as ``start=``
+    to :func:`hard_sphere_liquids` to continue the same chain (a run of M + M production
+    sweeps in two calls equals one of 2M sweeps; tested), e.g. to equilibrate for hours
+    in resumable chunks.
+
+    s: (N, d) fractional positions of the particles (the chain's own order, not wrapped).
+    lab: (N,) int32 index of the input diameter each particle carries.
+    delta: () frozen displacement half-width (units of <D>).
+    rng: (2,) uint64 [seed word, counter] of the random stream.
+    """
+
+    s: np.ndarray
+    lab: np.ndarray
+    delta: float
+    rng: np.ndarray
 
 
 class HSDiagnostics(NamedTuple):
@@ -105,6 +124,7 @@ class HSDiagnostics(NamedTuple):
     compile_seconds: XLA compilation time of the call.
     n_list_builds: Verlet-list builds (incl. rebuilds forced by other batch members).
     batch_size: samples that ran together.
+    chain: :class:`HSChain` at the end of the production (continue with ``start=``).
     """
 
     accept_displacement: float
@@ -133,6 +153,7 @@ class HSDiagnostics(NamedTuple):
     compile_seconds: float = float("nan")
     n_list_builds: int = 0
     batch_size: int = 1
+    chain: HSChain | None = None
 
 
 # ----------------------------------------------------------------------------- validation
@@ -189,6 +210,29 @@ def _check_options(n_equil_sweeps, grow_sweeps, max_grow_sweeps, growth_alpha, t
         pos_int("workers", workers)
 
 
+def _check_chain(ch, D, d, L):
+    """Validate a :class:`HSChain` against the sample's diameters, dimension and box."""
+    if not isinstance(ch, HSChain):
+        raise ValueError(f"start: entries must be HSChain (diagnostics.chain) or None, got "
+                         f"{type(ch).__name__}")
+    N = len(D)
+    sp, lab = np.asarray(ch.s, np.float64), np.asarray(ch.lab)
+    if sp.shape != (N, d) or lab.shape != (N,):
+        raise ValueError(f"start: chain of shape s {sp.shape}, lab {lab.shape} does not fit "
+                         f"N={N} particles in {d}D")
+    if not np.array_equal(np.sort(lab), np.arange(N)):
+        raise ValueError("start: chain.lab must be a permutation of 0..N-1")
+    if not (np.isfinite(sp).all() and float(ch.delta) > 0):
+        raise ValueError(f"start: chain positions must be finite and delta > 0, got "
+                         f"delta={ch.delta!r}")
+    pos = np.mod(sp, 1.0) * L
+    if count_overlaps(pos, D[lab], np.eye(d) * L) > 0:
+        raise ValueError("start: the chain's configuration has overlaps at this phi_eq "
+                         "(another phi_eq or diameters than the run that produced it?)")
+    return HSChain(sp, lab.astype(np.int32), float(ch.delta),
+                   np.asarray(ch.rng, np.uint64).reshape(2))
+
+
 #: phi_eq / phi_rcp above which growth must slow down, and the e-folding of its duration
 #: (phi_rcp ~ 0.84 in 2D, ~ 0.66 in 3D for P(D) ~ D^-d on a 0.45 size ratio)
 _RCP = {2: 0.84, 3: 0.66}
@@ -243,7 +287,12 @@ _OPTION_DOC = """
             CPU cores on the CPU backend, else 1). The XLA CPU loop of one batch keeps one
             core busy whatever its size (2D N = 1024, a batch of 8: 3.0e6 trial moves/s on
             one thread, 5.5e6 on two; ``benchmarks/results/hardsphere.md``), so a batch is
-            split into ``workers`` sub-batches; each sample's chain is the same in any split."""
+            split into ``workers`` sub-batches; each sample's chain is the same in any split.
+        start: optional list (one per sample) of :class:`HSChain` (a previous run's
+            ``diagnostics.chain``, same diameters and phi_eq) or None: that sample skips
+            growth and equilibration and continues its chain with ``n_sweeps`` production
+            sweeps at the chain's frozen step (its seed is then unused; MSD / F_s / Z
+            are measured from the continuation's start)."""
 
 
 def hard_sphere_liquid(seed: int, diameters, phi_eq: float, dim: int, **options):
@@ -272,7 +321,7 @@ def hard_sphere_liquids(seeds, diameters_batch, phi_eq: float, dim: int, *,
                         record_every: int | None = None, n_z_blocks: int = 10,
                         n_snapshots: int = 0, rounds: int | None = None, nbins: int = 24,
                         skin: float = 0.4, segment_seconds: float = 3.0,
-                        workers: int | None = None):
+                        workers: int | None = None, start=None):
     """B independent liquids in one jitted, vmapped Monte Carlo loop.
 
     Samples with equal N and equal cell grid run together (others in further groups);
@@ -297,11 +346,17 @@ def hard_sphere_liquids(seeds, diameters_batch, phi_eq: float, dim: int, *,
         grow_sweeps = auto_grow_sweeps(phi_eq, dim) if dim in _RCP else 200
     if max_grow_sweeps is None:
         max_grow_sweeps = max(200_000, 20 * int(grow_sweeps))
+    starts = [None] * len(seeds) if start is None else list(start)
+    if len(starts) != len(seeds):
+        raise ValueError(f"start: need one HSChain (or None) per sample, got {len(starts)} "
+                         f"for {len(seeds)} seeds")
     samples = []
-    for seed, dia in zip(seeds, diameters_batch):
+    for seed, dia, ch in zip(seeds, diameters_batch, starts):
         v = _validate(seed, dia, phi_eq, dim, n_sweeps, swap_fraction)
+        if ch is not None:
+            ch = _check_chain(ch, v[1], v[0], v[4])
         samples.append(setup_sample(int(seed), *v, rounds=rounds, nbins=nbins, skin=float(skin),
-                                    grow_sweeps=grow_sweeps))
+                                    grow_sweeps=grow_sweeps, start=ch))
     opts = dict(n_sweeps=int(n_sweeps), swap_fraction=float(swap_fraction), progress=progress,
                 n_equil=int(n_sweeps) // 2 if n_equil_sweeps is None else int(n_equil_sweeps),
                 max_grow_sweeps=int(max_grow_sweeps), growth_alpha=float(growth_alpha),
