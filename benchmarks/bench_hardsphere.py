@@ -48,20 +48,28 @@ def throughput(quick, rows):
         cases = cases[:2]
     # variants measured side by side: the list-skin policy (LIST_STEPS: the package's
     # value vs the earlier 6) for one sample, and 1 vs 2 host threads for a batch of 8
-    variants = [(1, None, None), (1, None, 6.0), (8, 1, None), (8, None, None)]
+    variants = [(1, None, None, True), (1, None, 6.0, True), (8, 1, None, True),
+                (8, None, None, True)]
     default_steps = _hs_host.LIST_STEPS
-    for dim, n, phi in cases:
-        for B, workers, steps in variants:
+    # the production list width (NARROW_LIST) matters where the step is small: 2D 0.86
+    dense = [] if quick else [((2, 1024, 0.86), [(1, None, None, False), (1, None, None, True),
+                                                 (2, None, None, False), (2, None, None, True)])]
+    for (dim, n, phi), vs in [(c, variants) for c in cases] + dense:
+        for B, workers, steps, narrow in vs:
             sweeps = int(np.clip(4e7 / (n * B), 50, 3000)) // (10 if quick else 1)
             _hs_host.LIST_STEPS = default_steps if steps is None else steps
+            _hs_host.NARROW_LIST = narrow
             try:
-                _, dgs, wall, load = run(dim, n, phi, B, sweeps, 20, grow_sweeps=50,
+                _, dgs, wall, load = run(dim, n, phi, B, sweeps, 20,
+                                         grow_sweeps=50 if phi < 0.85 else None,
                                          workers=workers)
             finally:
                 _hs_host.LIST_STEPS = default_steps
+                _hs_host.NARROW_LIST = True
             rate = sum(d.moves_per_second for d in dgs)
             rows.append(dict(
                 workers=min(workers or os.cpu_count(), B), list_steps=steps or default_steps,
+                narrow="yes" if narrow else "no",
                 dim=dim, n=n, phi=phi, B=B, production_sweeps=float(dgs[0].sweeps[-1]),
                 moves_per_s=rate, moves_per_s_cpu=sum(d.moves_per_cpu_second for d in dgs),
                 accept_d=float(np.mean([d.accept_displacement for d in dgs])),
@@ -125,11 +133,14 @@ def main():
           "it). Throughput = production trial moves per wall second, compilation excluded; "
           "batched rows: B samples in one vmapped loop per host thread (`threads`; the batch is "
           "split between them), rate summed over the batch. `list steps`: the Verlet skin in "
-          "largest trial steps (`_hs_host.LIST_STEPS`; 6 = the earlier policy).", ""]
+          "largest trial steps (`_hs_host.LIST_STEPS`; 6 = the earlier policy). `production list "
+          "width`: yes = the list width is resized to the frozen step's skin once the batch is "
+          "in production (`_hs_host.NARROW_LIST`), no = sized for the largest skin throughout.", ""]
     if tp:
         md += ["## Throughput (target >= 7e6 trial moves/s on the 2 cores)", "", md_table(tp, [
             ("dim", "dim"), ("n", "N"), ("phi", "phi"), ("B", "B"), ("workers", "threads"),
-            ("list_steps", "list steps"), ("production_sweeps", "prod. sweeps"), ("moves_per_s", "moves/s"),
+            ("list_steps", "list steps"), ("narrow", "production list width"),
+            ("production_sweeps", "prod. sweeps"), ("moves_per_s", "moves/s"),
             ("moves_per_s_cpu", "moves/s (CPU time)"), ("accept_d", "acc disp"),
             ("accept_s", "acc swap"), ("grow_sweeps", "growth sweeps"),
             ("compile_s", "compile s"), ("load", "load")]), ""]

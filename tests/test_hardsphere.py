@@ -205,6 +205,26 @@ def test_continued_chain_equals_one_long_run():
         hard_sphere_liquid(seeds[0], Ds[0], phi, 2, n_sweeps=M, start=[(1, 2)])
 
 
+def test_production_list_width_changes_nothing_but_speed(monkeypatch):
+    """At phi_eq = 0.82 the frozen step's skin is far below the largest one, so the list
+    is resized in production (K narrowed); the chain is the same as without resizing."""
+    from jaxcomposite.prepare import _hs_host
+
+    D = sample_diameters(2, 64, 2)
+    kw = dict(n_sweeps=300, n_equil_sweeps=100, workers=1)
+    widths = []
+    width = _hs_host._width
+    monkeypatch.setattr(_hs_host, "_width", lambda m: widths.append(width(m)) or widths[-1])
+    p1, _, d1 = hard_sphere_liquid(2, D, 0.82, 2, **kw)
+    assert len(widths) == 2 and widths[1] < 0.8 * widths[0], widths  # narrowed
+    monkeypatch.setattr(_hs_host, "NARROW_LIST", False)
+    p0, _, d0 = hard_sphere_liquid(2, D, 0.82, 2, **kw)
+    assert len(widths) == 3  # no second width without resizing
+    np.testing.assert_array_equal(p1, p0)
+    np.testing.assert_array_equal(d1.fs, d0.fs)
+    assert d1.trial_moves == d0.trial_moves and d1.n_overlaps == 0
+
+
 def test_trajectory_independent_of_verlet_skin(batch_runs):
     """The skin (and so the list capacity and rebuild times) is a speed knob only."""
     seeds, Ds, batch = batch_runs

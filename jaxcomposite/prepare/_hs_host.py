@@ -27,6 +27,11 @@ from .sizes import packing_fraction
 LIST_STEPS = 24.0
 
 
+#: resize the list width K to the production skin once every sample of a batch is in
+#: production (speed only; benchmarks/bench_hardsphere.py measures both settings)
+NARROW_LIST = True
+
+
 class Sample(NamedTuple):
     key: tuple  # (N, dim, n, R): samples with equal keys can share a batch
     seed: int
@@ -95,13 +100,24 @@ def setup_sample(seed, d, D, phi, q, L, n, *, rounds, nbins, skin, grow_sweeps,
         far=np.float64(0.0), skin=np.float64(0.0), u=np.zeros((N, d)),
         overflow=np.bool_(False))
     r_top = L / nb  # largest list range the host may choose (skin adapts up to it)
-    vol = math.pi * r_top**2 if d == 2 else 4.0 / 3.0 * math.pi * r_top**3
+    vol = float(_ball(d, r_top))
     # step cap: < half a cell, and a quarter of the largest skin over sqrt(d) (else the
     # list is rebuilt every few trials at low density)
     delta_max = min(0.45 * L / n, (L / nb - dmax) / (4.0 * math.sqrt(d)))
     return Sample((N, d, n, R), seed, D, float(L), st, start is not None,
                   (sk, r_nl, 0.5 * sk, rate, xi_max / nbins, 2.0 * math.pi / float(D.mean()),
                    delta_max), nb, N / L**d * vol)
+
+
+def _ball(d, r):
+    """Volume of the d-ball of radius r (numpy, broadcasts)."""
+    return np.pi * np.asarray(r) ** 2 if d == 2 else 4.0 / 3.0 * np.pi * np.asarray(r) ** 3
+
+
+def _width(mean_nbrs) -> int:
+    """Verlet-list width K for the expected neighbour counts of a batch (overflow is
+    detected and the segment rerun wider, so this only needs to be usually enough)."""
+    return int(math.ceil(1.25 * float(np.max(mean_nbrs)))) + 8
 
 
 def _stack(trees):
@@ -133,7 +149,8 @@ def run_group(samples, *, n_sweeps, swap_fraction, progress, n_equil, max_grow_s
     skin_hi = np.array([s.L / nb - float(s.D.max()) for s in samples])
     if N <= 3**d * Mb:  # all pairs are fewer candidates than the cell stencil
         nb = 0
-    K = int(math.ceil(1.25 * max(s.mean_nbrs for s in samples))) + 8
+    K = _width([s.mean_nbrs for s in samples])
+    dens = np.array([N / s.L**d for s in samples])
     sc = hr.Sched(*(jnp.asarray(x) for x in (
         np.float64(swap_fraction), np.float64(target_accept), np.float64(growth_alpha),
         np.int32(n_eq_pass), np.int32(n_prod), np.int32(b),
@@ -169,6 +186,7 @@ def run_group(samples, *, n_sweeps, swap_fraction, progress, n_equil, max_grow_s
     phase_s = np.zeros((B, 3))
     phase_cpu = np.zeros((B, 3))
     chunk = 20
+    narrowed = False
     while True:
         np0 = np.asarray(ctl.npass)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -190,6 +208,17 @@ def run_group(samples, *, n_sweeps, swap_fraction, progress, n_equil, max_grow_s
         pm = pm._replace(skin=jnp.asarray(sk), r_nl=jnp.asarray(dmaxs + sk))
         chunk = int(np.clip(chunk * min(4.0, segment_seconds / max(dt, 1e-3)), 1, 100_000))
         ph = np.asarray(ctl.phase)
+        if NARROW_LIST and not narrowed and np.all(ph >= 2):
+            # production: the step is frozen, so is the skin; a list sized for it (instead
+            # of the largest skin) makes every trial cheaper (trial cost ~ K). Speed only:
+            # the chain does not depend on K (an overflow reruns the segment, above).
+            narrowed = True
+            K_new = _width(dens * _ball(d, dmaxs + sk))
+            if K_new < 0.8 * K:
+                tc = time.perf_counter()
+                K = K_new
+                fn, st = compile_(K, Mb, st)
+                compile_s += time.perf_counter() - tc
         if float(np.max(np.asarray(ctl.n_ov))) > 0:
             raise RuntimeError("hard_sphere_liquid: overlap detected (internal error)")
         grow_moves = np.asarray(st.counts[:, 0] + st.counts[:, 2])

@@ -1,0 +1,271 @@
+"""Long, resumable swap-MC equilibration at phi_eq, then memory (2D): is a liquid
+equilibrated for >= n_tau tau_alpha unjammed at phi = 0.885?
+
+    python benchmarks/bench_equilibrate.py --n 256 --seeds 0 1 [--phi-eq 0.86]
+        [--n-tau 10] [--chunk-sweeps 500000] [--max-sweeps 200000000] [--hours 1.5]
+        [--milestones 1 3 10] [--phi-test 0.885] [--phi-sj 0.880] [--tag T]
+
+Each (N, seed) is one Markov chain (:func:`hard_sphere_liquids`: growth, a short tuned
+equilibration, then production with the step frozen) advanced in chunks of
+``chunk_sweeps``; after every chunk the chain (``diagnostics.chain``, continued exactly
+with ``start=``) and the unwrapped displacement of every particle since the production
+start are saved atomically to ``benchmarks/results/work/equil/`` - an interrupted run
+(or one stopped by ``--hours``) resumes where it stopped and loses no finished chunk.
+
+Decorrelation: F_s(k = 2 pi / <D>, dt) with the centre-of-mass drift removed, averaged
+over all chunk boundaries as time origins (so it measures the aged liquid, not only the
+start); tau_alpha = the first lag where it falls below 1/e. A chain is *equilibrated*
+once its production covers ``n_tau`` tau_alpha. At each milestone (production =
+m tau_alpha, m in ``milestones``) the current configuration is measured as in
+``bench_memory.py``: phi_J by quasi-static Hertz compression (bisected), Gamma_SJ at
+``phi_sj`` in both directions, and whether phi_J > ``phi_test`` (unjammed there).
+
+Writes benchmarks/results/equilibrate[_tag].{md,json,png}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+
+import numpy as np
+
+import _common as C
+from bench_memory import measure_sample
+from jaxcomposite.prepare.hardsphere import HSChain, hard_sphere_liquids
+from jaxcomposite.prepare.sizes import sample_diameters
+
+WORK = C.RESULTS / "work" / "equil"
+
+
+def _path(n, phi_eq, seed):
+    return WORK / f"n{n}_phi{phi_eq:g}_s{seed}.npz"
+
+
+def load(n, phi_eq, seed):
+    p = _path(n, phi_eq, seed)
+    if not p.exists():
+        return None
+    z = np.load(p, allow_pickle=False)
+    d = {k: z[k] for k in z.files}
+    d["milestones"] = json.loads(str(d["milestones"]))
+    return d
+
+
+def save(n, phi_eq, seed, d):
+    """Atomic: write a temporary file, then rename it over the old one."""
+    WORK.mkdir(parents=True, exist_ok=True)
+    p = _path(n, phi_eq, seed)
+    tmp = p.with_suffix(".tmp.npz")
+    np.savez(tmp, **{k: (json.dumps(v) if k == "milestones" else v) for k, v in d.items()})
+    os.replace(tmp, p)
+
+
+def fs_multi_origin(U, kvec):
+    """F_s(lag) = < cos(k . (du_i - du_com)) > over particles, the d axes and all origins.
+
+    U: (T, N, d) unwrapped displacement at T equally spaced times. Returns (T,) with
+    F_s(0) = 1."""
+    T = U.shape[0]
+    out = np.ones(T)
+    for m in range(1, T):
+        du = U[m:] - U[:-m]
+        du = du - du.mean(axis=1, keepdims=True)
+        out[m] = float(np.mean(np.cos(kvec * du)))
+    return out
+
+
+def tau_from(lags, fs):
+    below = np.nonzero(fs < math.exp(-1.0))[0]
+    if len(below) == 0:
+        return float("nan")
+    k = below[0]
+    t0, t1, f0, f1 = lags[k - 1], lags[k], fs[k - 1], fs[k]
+    return float(t0 + (math.exp(-1.0) - f0) * (t1 - t0) / (f1 - f0))
+
+
+def analyse(d):
+    U = d["U"]
+    lags = np.arange(U.shape[0]) * float(d["sweeps"]) / max(U.shape[0] - 1, 1)
+    fs = fs_multi_origin(U, 2.0 * math.pi / float(d["D"].mean()))
+    tau = tau_from(lags, fs)
+    # from the production start only (one origin): includes the ageing right after growth
+    du = U - U[:1]
+    du = du - du.mean(axis=1, keepdims=True)
+    fs0 = np.mean(np.cos(2.0 * math.pi / float(d["D"].mean()) * du), axis=(1, 2))
+    return lags, fs, tau, fs0, tau_from(lags, fs0)
+
+
+def positions(d):
+    pos = np.empty_like(d["s"])
+    pos[d["lab"]] = np.mod(d["s"], 1.0) * float(d["L"])
+    return pos
+
+
+def advance(a, n, seeds, deadline):
+    """Advance the chains of one N until each covers n_tau tau_alpha (or max_sweeps, or
+    the deadline); measure at milestones. Returns the per-seed records."""
+    dias = {s: sample_diameters(s, n, 2) for s in seeds}
+    recs = {s: load(n, a.phi_eq, s) for s in seeds}
+    while True:
+        todo = []
+        for s in seeds:
+            d = recs[s]
+            if d is None:
+                todo.append(s)
+                continue
+            _, _, tau, _, _ = analyse(d)
+            prod = float(d["sweeps"])
+            for m in a.milestones:  # measure milestones reached (also after a resume)
+                if np.isfinite(tau) and prod >= m * tau and str(m) not in d["milestones"]:
+                    C.log(f"N={n} seed={s}: milestone {m} tau_alpha (prod {prod:.3g}, "
+                          f"tau {tau:.3g}): measuring")
+                    cell = np.eye(2) * float(d["L"])
+                    r = measure_sample(positions(d), d["D"], cell, a.phi_sj, a.phi_test,
+                                       a.dphi, a.dgamma, a.n_bisect)
+                    r.update(sweeps=prod, tau_alpha=tau, Z=float(np.mean(d["Z"][-5:])))
+                    d["milestones"][str(m)] = r
+                    save(n, a.phi_eq, s, d)
+                    C.log(f"  {r}")
+            done = (np.isfinite(tau) and prod >= a.n_tau * tau
+                    and all(str(m) in d["milestones"] for m in a.milestones))
+            if not done and prod < a.max_sweeps:
+                todo.append(s)
+        if not todo or time.time() > deadline:
+            return recs
+        fresh = [s for s in todo if recs[s] is None]
+        if fresh:  # growth + tuned equilibration; the chain's production starts here
+            res = hard_sphere_liquids(fresh, [dias[s] for s in fresh], a.phi_eq, 2,
+                                      n_sweeps=1, n_equil_sweeps=a.equil_sweeps,
+                                      workers=a.workers, progress=True)
+            for s, (pos, cell, dg) in zip(fresh, res, strict=True):
+                ch = dg.chain
+                recs[s] = dict(D=dias[s], L=np.float64(cell[0, 0]),
+                               chunk_sweeps=np.int64(a.chunk_sweeps), U=np.zeros((1, n, 2)),
+                               sweeps=np.float64(0.0), Z=np.zeros(0), acc=np.zeros((0, 2)),
+                               wall=np.float64(0.0), moves=np.float64(0.0),
+                               grow_sweeps=np.float64(dg.n_grow_sweeps),
+                               equil_sweeps=np.float64(dg.n_equil_sweeps), milestones={},
+                               s=ch.s, lab=ch.lab, delta=np.float64(ch.delta), rng=ch.rng)
+                save(n, a.phi_eq, s, recs[s])
+            continue
+        t0 = time.perf_counter()
+        res = hard_sphere_liquids(
+            todo, [dias[s] for s in todo], a.phi_eq, 2, n_sweeps=a.chunk_sweeps,
+            workers=a.workers,
+            start=[HSChain(recs[s]["s"], recs[s]["lab"], float(recs[s]["delta"]),
+                           recs[s]["rng"]) for s in todo])
+        wall = time.perf_counter() - t0
+        for s, (pos, cell, dg) in zip(todo, res, strict=True):
+            d, ch = recs[s], dg.chain
+            assert dg.n_overlaps == 0, (n, s)
+            # unwrapped displacement over the chunk (each chunk moves a particle << L/2)
+            du = (ch.s - d["s"]) - np.round(ch.s - d["s"])
+            d.update(U=np.concatenate([d["U"], (d["U"][-1] + du * float(d["L"]))[None]]),
+                     s=ch.s, lab=ch.lab, delta=np.float64(ch.delta), rng=ch.rng,
+                     sweeps=np.float64(float(d["sweeps"]) + dg.sweeps[-1]),
+                     Z=np.append(d["Z"], dg.z_mean),
+                     acc=np.vstack([d["acc"], [dg.accept_displacement, dg.accept_swap]]),
+                     wall=np.float64(float(d["wall"]) + wall),
+                     moves=np.float64(float(d["moves"]) + dg.trial_moves))
+            save(n, a.phi_eq, s, d)
+            _, fs, tau, _, _ = analyse(d)
+            C.log(f"N={n} seed={s}: {float(d['sweeps']):.3g} sweeps, F_s(last lag) "
+                  f"{fs[-1]:.3f}, tau_alpha {tau:.3g}, Z {dg.z_mean:.2f}, chunk {wall:.0f} s, "
+                  f"{dg.trial_moves / wall:.3g} moves/s (this sample)")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[256])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--phi-eq", type=float, default=0.86)
+    ap.add_argument("--n-tau", type=float, default=10.0)
+    ap.add_argument("--chunk-sweeps", type=int, default=500_000)
+    ap.add_argument("--equil-sweeps", type=int, default=20_000,
+                    help="tuned-step MC after growth, before the production chain")
+    ap.add_argument("--max-sweeps", type=float, default=2e8)
+    ap.add_argument("--milestones", type=float, nargs="*", default=[1, 3, 10])
+    ap.add_argument("--hours", type=float, default=24.0, help="stop (resumable) after this")
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--phi-sj", type=float, default=0.880)
+    ap.add_argument("--phi-test", type=float, default=0.885)
+    ap.add_argument("--dphi", type=float, default=2e-3)
+    ap.add_argument("--dgamma", type=float, default=2e-3)
+    ap.add_argument("--n-bisect", type=int, default=6)
+    ap.add_argument("--tag", default="")
+    ap.add_argument("--summarise-only", action="store_true")
+    a = ap.parse_args()
+    a.milestones = sorted(set(a.milestones) | {a.n_tau})
+    deadline = time.time() + 3600 * a.hours
+    t0 = time.perf_counter()
+    recs = {}
+    for n in a.n:
+        if a.summarise_only:
+            recs.update({(n, s): load(n, a.phi_eq, s) for s in a.seeds})
+        else:
+            recs.update({(n, s): d for s, d in advance(a, n, a.seeds, deadline).items()})
+    report(a, recs, time.perf_counter() - t0)
+
+
+def report(a, recs, wall):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = []
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    for i, ((n, s), d) in enumerate(sorted((k, v) for k, v in recs.items() if v is not None)):
+        lags, fs, tau, fs0, tau0 = analyse(d)
+        ax[0].semilogx(lags[1:], fs[1:], "-", color=f"C{i}", label=f"N={n} seed {s}")
+        ax[0].semilogx(lags[1:], fs0[1:], ":", color=f"C{i}")
+        row = dict(n=n, seed=s, sweeps=float(d["sweeps"]), tau_alpha=tau,
+                   tau_alpha_from_start=tau0, prod_over_tau=float(d["sweeps"]) / tau,
+                   Z=float(np.mean(d["Z"][-5:])) if len(d["Z"]) else float("nan"),
+                   acc_disp=float(d["acc"][-1, 0]), acc_swap=float(d["acc"][-1, 1]),
+                   moves_per_s=float(d["moves"]) / max(float(d["wall"]), 1e-9),
+                   hours=float(d["wall"]) / 3600)
+        for m, r in sorted(d["milestones"].items(), key=lambda kv: float(kv[0])):
+            row[f"phi_J@{m}"] = r["phi_J"]
+            row[f"unjammed@{m}"] = r["unjammed_at_test"]
+            row[f"GSJ@{m}"] = 0.5 * (r["gamma_SJ_R"] + r["gamma_SJ_L"])
+            ax[1].plot(float(m), r["phi_J"], "o", color=f"C{i}")
+        rows.append(row)
+    ax[0].axhline(math.exp(-1), c="k", lw=0.6, ls="--")
+    ax[0].set(xlabel="lag (sweeps)", ylabel=r"$F_s(2\pi/\langle D\rangle)$",
+              title=f"phi_eq = {a.phi_eq}: all origins (solid), from start (dotted)")
+    ax[1].axhline(a.phi_test, c="k", lw=0.6, ls=":")
+    ax[1].set(xscale="log", xlabel=r"production / $\tau_\alpha$", ylabel=r"$\phi_J$",
+              title="jamming density vs equilibration")
+    ax[0].legend(fontsize=7)
+    fig.tight_layout()
+    name = "equilibrate" + (f"_{a.tag}" if a.tag else "")
+    fig.savefig(C.RESULTS / f"{name}.png", dpi=120)
+    keys = sorted({k for r in rows for k in r if "@" in k}, key=lambda k: (k.split("@")[0],
+                                                                           float(k.split("@")[1])))
+    cols = [("n", "N"), ("seed", "seed"), ("sweeps", "production sweeps"),
+            ("tau_alpha", "tau_alpha (all origins)"), ("tau_alpha_from_start", "tau_alpha (from start)"),
+            ("prod_over_tau", "production / tau_alpha"), ("Z", "Z"), ("acc_swap", "swap acc."),
+            ("moves_per_s", "moves/s"), ("hours", "hours")] + [(k, k) for k in keys]
+    cmd = ("python benchmarks/bench_equilibrate.py --n " + " ".join(map(str, a.n)) + " --seeds "
+           + " ".join(map(str, a.seeds)) + f" --phi-eq {a.phi_eq} --n-tau {a.n_tau:g} "
+           f"--chunk-sweeps {a.chunk_sweeps} --equil-sweeps {a.equil_sweeps}"
+           + (f" --tag {a.tag}" if a.tag else ""))
+    md = [f"# Long swap-MC equilibration at phi_eq = {a.phi_eq} and memory (2D)", "",
+          f"Command: `{cmd}` (resumes; {time.strftime('%Y-%m-%d %H:%M')}, this call "
+          f"{wall:.0f} s; 2 shared CPU cores).", "",
+          "phi_J@m / unjammed@m / GSJ@m: measured when the production reached m tau_alpha "
+          f"(unjammed = phi_J > {a.phi_test}; GSJ = mean Gamma_SJ of R and L at "
+          f"phi = {a.phi_sj}, 0 = jammed at rest). tau_alpha: F_s(2 pi/<D>) = 1/e, "
+          "centre-of-mass drift removed, averaged over all chunk boundaries as origins "
+          "(resolution: one chunk).", "", C.md_table(rows, cols), "", f"![F_s]({name}.png)"]
+    C.write_results(name, {"rows": rows, "command": cmd}, "\n".join(md), False)
+
+
+
+if __name__ == "__main__":
+    main()
