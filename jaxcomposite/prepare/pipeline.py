@@ -106,8 +106,9 @@ def validate(spec: PrepareSpec) -> PrepareSpec:
 
 
 def _hs_diag(hs) -> dict:
+    # scalars and 1-D records; not the (N, d) snapshots or the chain (a tuple of arrays)
     return {f"hs/{k}": np.asarray(v) for k, v in hs._asdict().items()
-            if v is not None and np.ndim(v) <= 1 and not isinstance(v, (list, tuple, dict))}
+            if v is not None and not isinstance(v, (list, tuple, dict)) and np.ndim(v) <= 1}
 
 
 def hard_sphere_stage(specs, progress: bool = False) -> list:
