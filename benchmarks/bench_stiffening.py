@@ -204,6 +204,10 @@ def main():
     ap.add_argument("--newton", choices=["line", "lm"], default=None,
                     help="Newton stage (spec key; lm also turns the tangent predictor off, "
                          "as the demo does)")
+    ap.add_argument("--refine-g-rtol", type=float, default=None,
+                    help="scan key refine_g_rtol: relative G jump that halves an interval "
+                         "(default 0.5; <= 0.4 gives alpha_max's 4 points per half decade "
+                         "at G ~ tau^(3/2))")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--summarise-only", action="store_true",
                     help="re-analyse an existing results file, run nothing")
@@ -216,6 +220,8 @@ def main():
                 dgamma_max=a.dgamma_max, refine_depth=a.refine_depth)
     if a.newton:
         spec.update(newton=a.newton, predict=a.newton != "lm")
+    if a.refine_g_rtol is not None:
+        spec.update(refine_g_rtol=a.refine_g_rtol)
     tag = f"n{a.n}_s{a.samples}_phieq{a.phi_eq:g}_phi{a.phi:g}" + (f"_seed{a.seed}" if a.seed else "")
     tag += f"_{a.suffix}" if a.suffix else ""
     out_dir = os.path.join(HERE, "results")

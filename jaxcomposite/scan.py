@@ -28,6 +28,13 @@ files written before they existed keep their identity)::
                             (Context.predict; with "lm" prefer false, see protocols.py)
 
 They override the ``ctx`` given to :func:`run_scan`.
+
+Schedule key (optional, stored only when given, like the solver keys)::
+
+    refine_g_rtol = 0.5     relative jump of G between two points that halves the interval
+                            (Refine.g_rtol). alpha_max fits need >= 4 points per half
+                            decade of stress; at G ~ tau^(3/2) that takes
+                            refine_g_rtol <= 0.4 (0.5 leaves ~2.5 points per half decade).
 """
 
 from __future__ import annotations
@@ -57,6 +64,8 @@ DEFAULTS = dict(
 
 #: optional solver keys (defaults: RelaxParams.newton_method, Context.predict)
 SOLVER_KEYS = ("newton", "predict")
+#: optional schedule keys (default: Refine.g_rtol)
+SCHEDULE_KEYS = ("refine_g_rtol",)
 
 #: The embedded default of ``jaxcomposite demo``: a small 2D stiffening scan (4 curves),
 #: relaxed with the damped Newton stage (sparse factorisations on CPU; timings in
@@ -76,7 +85,7 @@ _FLOATS = ("strain_min", "strain_max", "dgamma_max")
 
 def check_spec(spec: dict) -> dict:
     """Fill defaults and validate every key; raise ValueError naming the key."""
-    valid = set(DEFAULTS) | set(SOLVER_KEYS)
+    valid = set(DEFAULTS) | set(SOLVER_KEYS) | set(SCHEDULE_KEYS)
     unknown = sorted(set(spec) - valid)
     if unknown:
         raise ValueError(f"scan spec: unknown key(s) {unknown}; valid keys: {sorted(valid)}")
@@ -85,6 +94,10 @@ def check_spec(spec: dict) -> dict:
         raise ValueError(f"scan spec: newton must be 'line' or 'lm', got {s['newton']!r}")
     if "predict" in s and not isinstance(s["predict"], bool):
         raise ValueError(f"scan spec: predict must be true or false, got {s['predict']!r}")
+    if "refine_g_rtol" in s:
+        v = s["refine_g_rtol"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 2:
+            raise ValueError(f"scan spec: refine_g_rtol must be a number in (0, 2], got {v!r}")
     for k in _INTS:
         if isinstance(s[k], bool) or not isinstance(s[k], int):
             raise ValueError(f"scan spec: {k} must be an integer, got {s[k]!r}")
@@ -123,6 +136,13 @@ def check_spec(spec: dict) -> dict:
         except ValueError as e:
             raise ValueError(f"scan spec: {e}") from None
     return s
+
+
+def schedule_refine(s: dict) -> Refine:
+    """The :class:`~jaxcomposite.schedule.Refine` of a checked spec (refine_depth and the
+    optional refine_g_rtol)."""
+    return Refine(depth=s["refine_depth"], g_rtol=float(s.get("refine_g_rtol",
+                                                              Refine().g_rtol)))
 
 
 def load_spec(path) -> dict:
@@ -278,7 +298,7 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
     p_idx, p_cnt = _part(part)
     out = part_path(out, (p_idx, p_cnt))
     strains = pr.log_schedule(s["strain_min"], s["strain_max"], s["strain_points"])
-    refine = Refine(depth=s["refine_depth"])
+    refine = schedule_refine(s)
     n_pts = len(strains)
     save = sorted({i % n_pts for i in s["save_states"]})
     cache = out + ".cache"

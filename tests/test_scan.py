@@ -28,6 +28,7 @@ from jaxcomposite.scan import (
     merge_parts,
     part_path,
     run_scan,
+    schedule_refine,
     solver_context,
     units,
 )
@@ -122,6 +123,32 @@ def test_solver_keys_are_optional_and_reach_the_relaxer(reference, tmp_path):
     assert np.all(c["converged"] == 1)
     for name in ("tau", "G", "z_nr", "energy"):
         np.testing.assert_allclose(c[name], np.asarray(ref[name]), rtol=1e-12, atol=1e-20)
+
+
+def test_refine_g_rtol_is_optional_and_reaches_the_schedule(reference, tmp_path):
+    assert "refine_g_rtol" not in check_spec(SPEC)
+    assert schedule_refine(check_spec(SPEC)) == Refine(depth=SPEC["refine_depth"])
+    for bad in (0.0, -0.1, 3.0, True, "0.3"):
+        with pytest.raises(ValueError, match="refine_g_rtol"):
+            check_spec(dict(SPEC, refine_g_rtol=bad))
+    spec = dict(SPEC, samples=1, kappa_m=[1e-5], directions=[1], refine_depth=2,
+                refine_g_rtol=0.02)
+    assert schedule_refine(check_spec(spec)) == Refine(depth=2, g_rtol=0.02)
+    path = str(tmp_path / "fine.h5")
+    _with_cache(reference, path)
+    run_scan(spec, path, batched=False)
+    (key, attrs, c), = io.iter_runs(path)
+    with io.open_results(path, mode="r") as store:
+        assert store.spec["refine_g_rtol"] == 0.02
+    cached = [f for f in os.listdir(path + ".cache") if f.endswith("_s0.h5")]
+    packing = io.load_state(os.path.join(path + ".cache", cached[0]), "uncured")
+    sched = pr.log_schedule(SPEC["strain_min"], SPEC["strain_max"], SPEC["strain_points"])
+    ref, _, _ = pr.shear_curve(cure(packing, 1e-5), sched, 1, pr.Context(),
+                               refine=Refine(depth=2, g_rtol=0.02),
+                               dgamma_max=SPEC["dgamma_max"])
+    assert len(c["strain"]) > len(sched)  # the tighter rule refined the schedule
+    np.testing.assert_array_equal(c["strain"], np.asarray(ref["strain"]))
+    np.testing.assert_allclose(c["G"], np.asarray(ref["G"]), rtol=1e-12)
 
 
 # ----------------------------------------------------------------- write, resume, refuse
