@@ -13,9 +13,10 @@ start are saved atomically to ``benchmarks/results/work/equil/`` - an interrupte
 (or one stopped by ``--hours``) resumes where it stopped and loses no finished chunk.
 
 Decorrelation: F_s(k = 2 pi / <D>, dt) with the centre-of-mass drift removed, averaged
-over all chunk boundaries as time origins (so it measures the aged liquid, not only the
-start); tau_alpha = the first lag where it falls below 1/e. A chain is *equilibrated*
-once its production covers ``n_tau`` tau_alpha. At each milestone (production =
+over chunk boundaries as time origins; tau_alpha = the first lag where it falls below 1/e.
+The first origins (right after growth) decorrelate faster than later ones (ageing), so
+the criterion uses the origins of the run's second half: a chain is *equilibrated* once
+its production covers ``n_tau`` of that tau_alpha. At each milestone (production =
 m tau_alpha, m in ``milestones``) the current configuration is measured as in
 ``bench_memory.py``: phi_J by quasi-static Hertz compression (bisected), Gamma_SJ at
 ``phi_sj`` in both directions, and whether phi_J > ``phi_test`` (unjammed there).
@@ -88,15 +89,31 @@ def tau_from(lags, fs):
 
 
 def analyse(d):
+    """F_s and tau_alpha of a chain's record (dict of arrays, see :func:`save`).
+
+    Returns (lags, fs_all, tau_all, fs_late, tau_late, fs0, tau0): F_s averaged over all
+    chunk boundaries as origins; over the origins in the second half of the run only
+    (lags up to half the run: the liquid after any ageing transient; this is the
+    tau_alpha the n_tau criterion uses); and from the production start (one origin)."""
     U = d["U"]
-    lags = np.arange(U.shape[0]) * float(d["sweeps"]) / max(U.shape[0] - 1, 1)
-    fs = fs_multi_origin(U, 2.0 * math.pi / float(d["D"].mean()))
-    tau = tau_from(lags, fs)
-    # from the production start only (one origin): includes the ageing right after growth
+    T = U.shape[0]
+    lags = np.arange(T) * float(d["sweeps"]) / max(T - 1, 1)
+    k = 2.0 * math.pi / float(d["D"].mean())
+    fs = fs_multi_origin(U, k)
+    h = (T - 1) // 2
+    fs_late = fs_multi_origin(U[h:], k) if T - h >= 2 else np.ones(1)
     du = U - U[:1]
     du = du - du.mean(axis=1, keepdims=True)
-    fs0 = np.mean(np.cos(2.0 * math.pi / float(d["D"].mean()) * du), axis=(1, 2))
-    return lags, fs, tau, fs0, tau_from(lags, fs0)
+    fs0 = np.mean(np.cos(k * du), axis=(1, 2))
+    return (lags, fs, tau_from(lags, fs), fs_late, tau_from(lags[:len(fs_late)], fs_late),
+            fs0, tau_from(lags, fs0))
+
+
+def tau_ref(d):
+    """tau_alpha for the milestones: the late-half estimate once it exists, else all
+    origins (an early, ageing-biased value, used only for the first milestones)."""
+    r = analyse(d)
+    return r[4] if np.isfinite(r[4]) else r[2]
 
 
 def positions(d):
@@ -117,7 +134,8 @@ def advance(a, n, seeds, deadline):
             if d is None:
                 todo.append(s)
                 continue
-            _, _, tau, _, _ = analyse(d)
+            tau = tau_ref(d)
+            tau_late = analyse(d)[4]
             prod = float(d["sweeps"])
             for m in a.milestones:  # measure milestones reached (also after a resume)
                 if np.isfinite(tau) and prod >= m * tau and str(m) not in d["milestones"]:
@@ -130,7 +148,7 @@ def advance(a, n, seeds, deadline):
                     d["milestones"][str(m)] = r
                     save(n, a.phi_eq, s, d)
                     C.log(f"  {r}")
-            done = (np.isfinite(tau) and prod >= a.n_tau * tau
+            done = (np.isfinite(tau_late) and prod >= a.n_tau * tau_late
                     and all(str(m) in d["milestones"] for m in a.milestones))
             if not done and prod < a.max_sweeps:
                 todo.append(s)
@@ -172,9 +190,10 @@ def advance(a, n, seeds, deadline):
                      wall=np.float64(float(d["wall"]) + wall),
                      moves=np.float64(float(d["moves"]) + dg.trial_moves))
             save(n, a.phi_eq, s, d)
-            _, fs, tau, _, _ = analyse(d)
+            _, fs, tau, _, tau_late, _, _ = analyse(d)
             C.log(f"N={n} seed={s}: {float(d['sweeps']):.3g} sweeps, F_s(last lag) "
-                  f"{fs[-1]:.3f}, tau_alpha {tau:.3g}, Z {dg.z_mean:.2f}, chunk {wall:.0f} s, "
+                  f"{fs[-1]:.3f}, tau_alpha {tau:.3g} (late half {tau_late:.3g}), "
+                  f"Z {dg.z_mean:.2f}, chunk {wall:.0f} s, "
                   f"{dg.trial_moves / wall:.3g} moves/s (this sample)")
 
 
@@ -220,11 +239,13 @@ def report(a, recs, wall):
     rows = []
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     for i, ((n, s), d) in enumerate(sorted((k, v) for k, v in recs.items() if v is not None)):
-        lags, fs, tau, fs0, tau0 = analyse(d)
+        lags, fs, tau, fs_late, tau_late, fs0, tau0 = analyse(d)
         ax[0].semilogx(lags[1:], fs[1:], "-", color=f"C{i}", label=f"N={n} seed {s}")
+        ax[0].semilogx(lags[1:len(fs_late)], fs_late[1:], "--", color=f"C{i}")
         ax[0].semilogx(lags[1:], fs0[1:], ":", color=f"C{i}")
         row = dict(n=n, seed=s, sweeps=float(d["sweeps"]), tau_alpha=tau,
-                   tau_alpha_from_start=tau0, prod_over_tau=float(d["sweeps"]) / tau,
+                   tau_alpha_late=tau_late, tau_alpha_from_start=tau0,
+                   prod_over_tau=float(d["sweeps"]) / tau_late,
                    Z=float(np.mean(d["Z"][-5:])) if len(d["Z"]) else float("nan"),
                    acc_disp=float(d["acc"][-1, 0]), acc_swap=float(d["acc"][-1, 1]),
                    moves_per_s=float(d["moves"]) / max(float(d["wall"]), 1e-9),
@@ -237,7 +258,7 @@ def report(a, recs, wall):
         rows.append(row)
     ax[0].axhline(math.exp(-1), c="k", lw=0.6, ls="--")
     ax[0].set(xlabel="lag (sweeps)", ylabel=r"$F_s(2\pi/\langle D\rangle)$",
-              title=f"phi_eq = {a.phi_eq}: all origins (solid), from start (dotted)")
+              title=f"phi_eq = {a.phi_eq}: origins all (solid), late half (dashed), start (dotted)")
     ax[1].axhline(a.phi_test, c="k", lw=0.6, ls=":")
     ax[1].set(xscale="log", xlabel=r"production / $\tau_\alpha$", ylabel=r"$\phi_J$",
               title="jamming density vs equilibration")
@@ -248,8 +269,9 @@ def report(a, recs, wall):
     keys = sorted({k for r in rows for k in r if "@" in k}, key=lambda k: (k.split("@")[0],
                                                                            float(k.split("@")[1])))
     cols = [("n", "N"), ("seed", "seed"), ("sweeps", "production sweeps"),
-            ("tau_alpha", "tau_alpha (all origins)"), ("tau_alpha_from_start", "tau_alpha (from start)"),
-            ("prod_over_tau", "production / tau_alpha"), ("Z", "Z"), ("acc_swap", "swap acc."),
+            ("tau_alpha", "tau_alpha (all origins)"), ("tau_alpha_late", "tau_alpha (late half)"),
+            ("tau_alpha_from_start", "tau_alpha (from start)"),
+            ("prod_over_tau", "production / tau_alpha (late half)"), ("Z", "Z"), ("acc_swap", "swap acc."),
             ("moves_per_s", "moves/s"), ("hours", "hours")] + [(k, k) for k in keys]
     cmd = ("python benchmarks/bench_equilibrate.py --n " + " ".join(map(str, a.n)) + " --seeds "
            + " ".join(map(str, a.seeds)) + f" --phi-eq {a.phi_eq} --n-tau {a.n_tau:g} "
@@ -261,8 +283,11 @@ def report(a, recs, wall):
           "phi_J@m / unjammed@m / GSJ@m: measured when the production reached m tau_alpha "
           f"(unjammed = phi_J > {a.phi_test}; GSJ = mean Gamma_SJ of R and L at "
           f"phi = {a.phi_sj}, 0 = jammed at rest). tau_alpha: F_s(2 pi/<D>) = 1/e, "
-          "centre-of-mass drift removed, averaged over all chunk boundaries as origins "
-          "(resolution: one chunk).", "", C.md_table(rows, cols), "", f"![F_s]({name}.png)"]
+          "centre-of-mass drift removed, averaged over chunk boundaries as origins: all of "
+          "them, or those in the second half of the run (after the ageing right after growth; "
+          "the n_tau criterion uses this one), or the production start only "
+          "(resolution: one chunk). Milestones before the late-half estimate exists use the "
+          "all-origins one.", "", C.md_table(rows, cols), "", f"![F_s]({name}.png)"]
     C.write_results(name, {"rows": rows, "command": cmd}, "\n".join(md), False)
 
 
