@@ -251,7 +251,8 @@ def report(a, recs, wall):
                    moves_per_s=float(d["moves"]) / max(float(d["wall"]), 1e-9),
                    hours=float(d["wall"]) / 3600)
         for m, r in sorted(d["milestones"].items(), key=lambda kv: float(kv[0])):
-            row[f"phi_J@{m}"] = r["phi_J"]
+            row[f"phi_J@{m}"] = f"{r['phi_J']:.5f}"  # the margin to 0.885 is ~1e-3
+            row[f"sweeps@{m}"] = r["sweeps"]
             row[f"unjammed@{m}"] = r["unjammed_at_test"]
             row[f"GSJ@{m}"] = 0.5 * (r["gamma_SJ_R"] + r["gamma_SJ_L"])
             ax[1].plot(float(m), r["phi_J"], "o", color=f"C{i}")
@@ -280,7 +281,7 @@ def report(a, recs, wall):
     md = [f"# Long swap-MC equilibration at phi_eq = {a.phi_eq} and memory (2D)", "",
           f"Command: `{cmd}` (resumes; {time.strftime('%Y-%m-%d %H:%M')}, this call "
           f"{wall:.0f} s; 2 shared CPU cores).", "",
-          "phi_J@m / unjammed@m / GSJ@m: measured when the production reached m tau_alpha "
+          "phi_J@m / unjammed@m / GSJ@m: measured when the production (sweeps@m) reached m tau_alpha "
           f"(unjammed = phi_J > {a.phi_test}; GSJ = mean Gamma_SJ of R and L at "
           f"phi = {a.phi_sj}, 0 = jammed at rest). tau_alpha: F_s(2 pi/<D>) = 1/e, "
           "centre-of-mass drift removed, averaged over chunk boundaries as origins: all of "
