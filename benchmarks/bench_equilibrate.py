@@ -37,6 +37,7 @@ import numpy as np
 import _common as C
 from bench_memory import measure_sample
 from jaxcomposite.prepare.hardsphere import HSChain, hard_sphere_liquids
+from jaxcomposite.prepare.hardsphere import _tau as tau_from  # first 1/e crossing
 from jaxcomposite.prepare.sizes import sample_diameters
 
 WORK = C.RESULTS / "work" / "equil"
@@ -79,15 +80,6 @@ def fs_multi_origin(U, kvec):
     return out
 
 
-def tau_from(lags, fs):
-    below = np.nonzero(fs < math.exp(-1.0))[0]
-    if len(below) == 0:
-        return float("nan")
-    k = below[0]
-    t0, t1, f0, f1 = lags[k - 1], lags[k], fs[k - 1], fs[k]
-    return float(t0 + (math.exp(-1.0) - f0) * (t1 - t0) / (f1 - f0))
-
-
 def analyse(d):
     """F_s and tau_alpha of a chain's record (dict of arrays, see :func:`save`).
 
@@ -109,13 +101,6 @@ def analyse(d):
             fs0, tau_from(lags, fs0))
 
 
-def tau_ref(d):
-    """tau_alpha for the milestones: the late-half estimate once it exists, else all
-    origins (an early, ageing-biased value, used only for the first milestones)."""
-    r = analyse(d)
-    return r[4] if np.isfinite(r[4]) else r[2]
-
-
 def positions(d):
     pos = np.empty_like(d["s"])
     pos[d["lab"]] = np.mod(d["s"], 1.0) * float(d["L"])
@@ -134,8 +119,11 @@ def advance(a, n, seeds, deadline):
             if d is None:
                 todo.append(s)
                 continue
-            tau = tau_ref(d)
-            tau_late = analyse(d)[4]
+            r = analyse(d)
+            # milestones: the late-half tau_alpha once it exists, else all origins (an
+            # early, ageing-biased value, used only for the first milestones)
+            tau_late = r[4]
+            tau = tau_late if np.isfinite(tau_late) else r[2]
             prod = float(d["sweeps"])
             for m in a.milestones:  # measure milestones reached (also after a resume)
                 if np.isfinite(tau) and prod >= m * tau and str(m) not in d["milestones"]:
