@@ -37,6 +37,30 @@ def _jammed_at_rest(c, dim):
     return bool(c["pressure"][0] > 1e-12 and c["z_nr"][0] >= 2 * dim - 0.1)
 
 
+def _ratio_to_bare(tau, G, sel, bare):
+    """Median over the selected points of G(tau) / G_0(tau): G_0 the same sample's
+    kappa_m = 0 curve (relaxed points with tau, G > 0), log-log interpolated, at stresses
+    inside its range. NaN without a kappa_m = 0 curve or overlapping points. Tests the
+    paper's kappa_m-independent branch above z_iso (Fig. 4e: G~(z_nr) collapses on kappa_m = 0).
+    """
+    if bare is None:
+        return np.nan
+    t0, g0 = analysis.normalise(bare["tau"]), analysis.normalise(bare["G"])
+    good = (t0 > 0) & (g0 > 0)
+    if "converged" in bare:
+        good &= (bare["converged"] > 0.5) | (bare.get("mean_force", np.inf) <= PAPER_ATOL)
+    if good.sum() < 2:
+        return np.nan
+    o = np.argsort(t0[good])
+    lt, lg = np.log(t0[good][o]), np.log(g0[good][o])
+    sel = sel & (tau > 0) & (G > 0)
+    lts = np.log(np.where(sel, tau, 1.0))
+    sel &= (lts >= lt[0]) & (lts <= lt[-1])
+    if not sel.any():
+        return np.nan
+    return float(np.median(G[sel] / np.exp(np.interp(np.log(tau[sel]), lt, lg))))
+
+
 def summarise(paths, dim, a_grid=None):
     """Per kappa_m: the paper's observables, per sample and as ensemble mean +- SE.
 
@@ -46,17 +70,22 @@ def summarise(paths, dim, a_grid=None):
     log-spaced ones), the paper's average over samples of one preparation); alpha_high: fit over the last
     decade of stress among points with z_nr >= z_iso (the jammed, kappa_m-independent
     branch); Gamma_SJ (kappa_m = 0): first strain where z_nr reaches z_iso - 0.1;
-    U_na2 peak and the z_nr there; median G / (kappa_m U_na^2 / 2) below z_iso.
+    U_na2 peak and the z_nr there; median G / (kappa_m U_na^2 / 2) below z_iso; median
+    G / G(kappa_m = 0) at the same tau above z_iso (per sample, then mean +- SE).
     """
     by_k: dict = {}
     runs = [r for p in ([paths] if isinstance(paths, str) else paths) for r in io.iter_runs(p)]
     for key, attrs, c in runs:
         c = {k: np.asarray(v, float) for k, v in c.items()}
-        by_k.setdefault(float(attrs["kappa_m"]), []).append((int(attrs["seed"]), c))
+        # a curve: (sample seed, shear direction)
+        curve = (int(attrs["seed"]), int(attrs.get("direction", 1)))
+        by_k.setdefault(float(attrs["kappa_m"]), []).append((curve, c))
     jammed0 = {seed for seed, c in by_k.get(0.0, []) if _jammed_at_rest(c, dim)}
+    bare = {seed: c for seed, c in by_k.get(0.0, [])}  # kappa_m = 0 curve of each (sample, direction)
     rows = []
     for k in sorted(by_k):
         alphas, highs, t_iso, peaks, z_peak, ratio, gsj, unconv = [], [], [], [], [], [], [], 0
+        to_bare = []  # G(kappa_m) / G(kappa_m = 0) at the same tau, above z_iso
         unconv_paper = 0
         xs, ys, ss, ts, gs = [], [], [], [], []
         for seed, c in by_k[k]:
@@ -91,7 +120,10 @@ def summarise(paths, dim, a_grid=None):
             if k > 0:
                 below = ok & (z < 2 * dim) & (una > 0)
                 if below.any():
-                    ratio.append(float(np.median(c["G"][below] / (k * una[below] / 2))))
+                    ratio.append(float(np.median(G[below] / (k * una[below] / 2))))  # G~
+                r0 = _ratio_to_bare(tau, G, ok & (z >= 2 * dim), bare.get(seed))
+                if np.isfinite(r0):
+                    to_bare.append(r0)
             xs.append(tau[ok])
             ys.append(G[ok])
             ss.append(np.abs(c["strain"])[conv])
@@ -150,6 +182,8 @@ def summarise(paths, dim, a_grid=None):
                          U_na2_peak=float(np.mean(peaks)), z_at_peak=float(np.mean(z_peak)),
                          z_at_peak_sem=ms(z_peak)[1],
                          G_over_kU2=float(np.mean(ratio)) if ratio else float("nan"),
+                         G_over_bare=ms(to_bare)[0], G_over_bare_sem=ms(to_bare)[1],
+                         G_over_bare_n=len(to_bare),
                          G_over_kU2_sem=ms(ratio)[1] if ratio else float("nan"),
                          unconverged_steps=unconv, unconverged_paper=unconv_paper))
     return rows
@@ -163,8 +197,9 @@ def table(rows, tag, wall):
              "| kappa_m | samples | jammed@0 | alpha_max | alpha_max (mean G at common tau) | "
              "alpha_max (mean curve at common strain, bootstrap SE) | "
              "alpha high-stress branch | Gamma_SJ | tau~ at z_iso | U_na2 peak | z_nr at peak "
-             "| G/(kappa U_na2/2) below z_iso | unconverged steps (package / paper criterion) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| G~/(kappa U_na2/2) below z_iso | G/G(kappa_m=0) above z_iso, same tau "
+             "| unconverged steps (package / paper criterion) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['kappa_m']:g} | {r['samples']} | {r['jammed_at_rest']} | "
@@ -174,7 +209,10 @@ def table(rows, tag, wall):
             + (f"{r['gamma_sj']:.4f} +- {r['gamma_sj_sem']:.4f}" if r['kappa_m'] == 0 else "-")
             + f" | {r['tau_iso']:.2e} | {r['U_na2_peak']:.3g} | "
             f"{f.format(r['z_at_peak'], r['z_at_peak_sem'])} | "
-            f"{f.format(r['G_over_kU2'], r['G_over_kU2_sem'])} | {r['unconverged_steps']} / "
+            f"{f.format(r['G_over_kU2'], r['G_over_kU2_sem'])} | "
+            + (f"{f.format(r['G_over_bare'], r['G_over_bare_sem'])} ({r['G_over_bare_n']})"
+               if r.get('G_over_bare_n') else "-")
+            + f" | {r['unconverged_steps']} / "
             f"{r.get('unconverged_paper', '-')} |")
     return "\n".join(lines)
 

@@ -1,0 +1,142 @@
+"""Stiffening of packings prepared from long-equilibrated liquids (the paper's state point).
+
+    python benchmarks/bench_equilibrated_stiffening.py [--n 256] [--seeds 0 1]
+        [--phi-eq 0.86] [--phi 0.885] [--n-tau 10] [--kappa 0 1e-7 1e-6] [--directions 1 -1]
+
+The swap-MC chains of ``bench_equilibrate.py`` (results/work/equil/, or the committed
+copies results/equil_n<N>_phieq<X>_s<seed>.npz) are taken as the hard-sphere liquid at
+phi_eq once their production covers ``--n-tau`` tau_alpha (late-half estimate); a chain
+short of that is skipped with a message (``--n-tau 0`` takes any). Each liquid enters the
+package's own scan machinery as its cached hard-sphere stage (``scan._cached_packing``
+with ``hard_sphere=``): compression to phi, curing for every kappa_m, quasi-static shear
+in both directions, one results file per seed (``hs_sweeps`` in its spec = the chain's
+production sweeps). Then the bench_stiffening summary over all files: alpha_max per curve
+and of the ensemble curve with bootstrap SE, Gamma_SJ, U_na^2 peak, G~ / (kappa_m U_na^2 / 2)
+below z_iso, G / G(kappa_m = 0) above z_iso. Writes
+results/stiffening_equilibrated_<tag>.{md,json} and the figures of ``jaxcomposite plot``.
+Rerunning resumes (finished curves are kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+sys.path.insert(0, HERE)
+
+from bench_equilibrate import analyse, load, positions  # noqa: E402
+from bench_stiffening import summarise, table  # noqa: E402
+
+from jaxcomposite import scan  # noqa: E402
+from jaxcomposite.plots import plot_results_file  # noqa: E402
+
+RESULTS = os.path.join(HERE, "results")
+
+
+def committed_chain(n, phi_eq, seed):
+    return os.path.join(RESULTS, f"equil_n{n}_phieq{phi_eq:g}_s{seed}.npz")
+
+
+def chain(n, phi_eq, seed):
+    """The chain record of bench_equilibrate (work copy first, else the committed one)."""
+    d = load(n, phi_eq, seed)
+    if d is None and os.path.exists(committed_chain(n, phi_eq, seed)):
+        z = np.load(committed_chain(n, phi_eq, seed), allow_pickle=False)
+        d = {k: z[k] for k in z.files}
+        d["milestones"] = json.loads(str(d["milestones"]))
+    return d
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=256)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--phi-eq", type=float, default=0.86)
+    ap.add_argument("--phi", type=float, default=0.885)
+    ap.add_argument("--n-tau", type=float, default=10.0,
+                    help="minimum production / tau_alpha (late half) of a chain to use it")
+    ap.add_argument("--kappa", type=float, nargs="+", default=[0.0, 1e-7, 1e-6])
+    ap.add_argument("--directions", type=int, nargs="+", default=[1, -1])
+    ap.add_argument("--points", type=int, default=30)
+    ap.add_argument("--strain-min", type=float, default=1e-5)
+    ap.add_argument("--strain-max", type=float, default=0.2)
+    ap.add_argument("--dgamma-max", type=float, default=2e-3)
+    ap.add_argument("--refine-depth", type=int, default=2)
+    ap.add_argument("--refine-g-rtol", type=float, default=0.3)
+    ap.add_argument("--summarise-only", action="store_true")
+    a = ap.parse_args()
+    tag = f"n{a.n}_phieq{a.phi_eq:g}_phi{a.phi:g}"
+    work = os.path.join(RESULTS, "work")
+    os.makedirs(work, exist_ok=True)
+    t0 = time.perf_counter()
+    paths, used = [], []
+    for seed in a.seeds:
+        path = os.path.join(work, f"stiffening_equilibrated_{tag}_s{seed}.h5")
+        d = chain(a.n, a.phi_eq, seed)
+        if d is None:
+            print(f"seed {seed}: no chain (run bench_equilibrate.py first)", flush=True)
+            continue
+        tau_late = float(analyse(d)[4])
+        prod = float(d["sweeps"])
+        ratio = prod / tau_late if np.isfinite(tau_late) else np.nan
+        if not a.summarise_only:
+            if not ratio >= a.n_tau:
+                print(f"seed {seed}: production {prod:.3g} sweeps = {ratio:.2f} tau_alpha "
+                      f"< {a.n_tau:g}: skipped", flush=True)
+                continue
+            # keep a committed copy of the chain the packings come from
+            shutil.copyfile(os.path.join(work, "equil", f"n{a.n}_phi{a.phi_eq:g}_s{seed}.npz"),
+                            committed_chain(a.n, a.phi_eq, seed))
+            spec = dict(dim=2, n=a.n, samples=1, seed=seed, phi_eq=[a.phi_eq], phi=[a.phi],
+                        kappa_m=list(a.kappa), directions=list(a.directions),
+                        strain_min=a.strain_min, strain_max=a.strain_max,
+                        strain_points=a.points, dgamma_max=a.dgamma_max,
+                        refine_depth=a.refine_depth, refine_g_rtol=a.refine_g_rtol,
+                        hs_sweeps=int(prod), newton="lm", predict=False)
+            s = scan.check_spec(spec)
+            pkey, ps = next((u[0], u[1]) for u in scan.units(s))
+            cache = path + ".cache"
+            os.makedirs(cache, exist_ok=True)
+            liquid = (positions(d), np.asarray(d["D"]), np.eye(2) * float(d["L"]))
+            scan._cached_packing(cache, pkey, ps, progress=True, hard_sphere=liquid)
+            scan.run_scan(spec, path, progress=True)
+        if os.path.exists(path):
+            paths.append(path)
+            used.append(dict(seed=seed, production_sweeps=prod, tau_alpha_late=tau_late,
+                             production_over_tau=ratio))
+    if not paths:
+        sys.exit("no results to summarise")
+    wall = time.perf_counter() - t0
+    rows = summarise(paths, 2)
+    figs = []
+    for p, u in zip(paths, used):
+        figs += plot_results_file(p, os.path.join(RESULTS, f"stiffening_equilibrated_{tag}",
+                                                  f"s{u['seed']}"))
+    md = table(rows, "equilibrated_" + tag, wall)
+    chains = "\n".join(f"- seed {u['seed']}: production {u['production_sweeps']:.3g} sweeps, "
+                       f"tau_alpha (late half) {u['tau_alpha_late']:.3g}, "
+                       f"{u['production_over_tau']:.1f} tau_alpha" for u in used)
+    md += ("\n\nLiquids: swap-MC chains of bench_equilibrate.py at phi_eq = "
+           f"{a.phi_eq:g}, N = {a.n} (one packing per chain; curves in directions "
+           f"{a.directions} count as separate curves):\n{chains}\n\nFigures: "
+           + ", ".join(os.path.relpath(p, RESULTS) for p in figs) + "\n")
+    print(md)
+    with open(os.path.join(RESULTS, f"stiffening_equilibrated_{tag}.md"), "w") as f:
+        f.write(md)
+    with open(os.path.join(RESULTS, f"stiffening_equilibrated_{tag}.json"), "w") as f:
+        json.dump(dict(args=vars(a), chains=used, wall_s=wall, rows=rows), f, indent=1,
+                  default=float)
+    for p in paths:  # committed copies of the result files (work/ is not tracked)
+        shutil.copyfile(p, os.path.join(RESULTS, os.path.basename(p)))
+
+
+if __name__ == "__main__":
+    main()
