@@ -84,34 +84,43 @@ def main():
         if d is None:
             print(f"seed {seed}: no chain (run bench_equilibrate.py first)", flush=True)
             continue
-        tau_late = float(analyse(d)[4])
-        prod = float(d["sweeps"])
-        ratio = prod / tau_late if np.isfinite(tau_late) else np.nan
+        cache = path + ".cache"
+        info_path = os.path.join(cache, "chain.json")  # the chain state the packing came from
+        if os.path.exists(info_path):
+            with open(info_path) as f:
+                info = json.load(f)
+        else:
+            tau_late = float(analyse(d)[4])
+            prod = float(d["sweeps"])
+            info = dict(seed=seed, production_sweeps=prod, tau_alpha_late=tau_late,
+                        production_over_tau=prod / tau_late if np.isfinite(tau_late) else np.nan)
         if not a.summarise_only:
-            if not ratio >= a.n_tau:
-                print(f"seed {seed}: production {prod:.3g} sweeps = {ratio:.2f} tau_alpha "
-                      f"< {a.n_tau:g}: skipped", flush=True)
-                continue
-            # keep a committed copy of the chain the packings come from
-            shutil.copyfile(os.path.join(work, "equil", f"n{a.n}_phi{a.phi_eq:g}_s{seed}.npz"),
-                            committed_chain(a.n, a.phi_eq, seed))
+            if not os.path.exists(info_path):
+                if not info["production_over_tau"] >= a.n_tau:
+                    print(f"seed {seed}: production {info['production_sweeps']:.3g} sweeps = "
+                          f"{info['production_over_tau']:.2f} tau_alpha < {a.n_tau:g}: skipped",
+                          flush=True)
+                    continue
+                os.makedirs(cache, exist_ok=True)
+                with open(info_path, "w") as f:
+                    json.dump(info, f)
+                # a committed copy of the chain state the packing comes from
+                np.savez(committed_chain(a.n, a.phi_eq, seed),
+                         **{k: (json.dumps(v) if k == "milestones" else v) for k, v in d.items()})
             spec = dict(dim=2, n=a.n, samples=1, seed=seed, phi_eq=[a.phi_eq], phi=[a.phi],
                         kappa_m=list(a.kappa), directions=list(a.directions),
                         strain_min=a.strain_min, strain_max=a.strain_max,
                         strain_points=a.points, dgamma_max=a.dgamma_max,
                         refine_depth=a.refine_depth, refine_g_rtol=a.refine_g_rtol,
-                        hs_sweeps=int(prod), newton="lm", predict=False)
+                        hs_sweeps=int(info["production_sweeps"]), newton="lm", predict=False)
             s = scan.check_spec(spec)
             pkey, ps = next((u[0], u[1]) for u in scan.units(s))
-            cache = path + ".cache"
-            os.makedirs(cache, exist_ok=True)
             liquid = (positions(d), np.asarray(d["D"]), np.eye(2) * float(d["L"]))
             scan._cached_packing(cache, pkey, ps, progress=True, hard_sphere=liquid)
             scan.run_scan(spec, path, progress=True)
         if os.path.exists(path):
             paths.append(path)
-            used.append(dict(seed=seed, production_sweeps=prod, tau_alpha_late=tau_late,
-                             production_over_tau=ratio))
+            used.append(info)
     if not paths:
         sys.exit("no results to summarise")
     wall = time.perf_counter() - t0

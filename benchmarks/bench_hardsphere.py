@@ -42,21 +42,26 @@ def run(dim, n, phi, B, n_sweeps, n_equil, seed0=0, grow_sweeps=None, workers=No
     return Ds, [r[2] for r in res], wall, 0.5 * (load0 + os.getloadavg()[0])
 
 
-def throughput(quick, rows):
+def throughput(quick, rows, dims=(2, 3)):
     cases = [(2, 256, 0.80), (2, 1024, 0.80), (2, 4096, 0.80), (3, 512, 0.55), (3, 2048, 0.55)]
     if quick:
         cases = cases[:2]
+    cases = [c for c in cases if c[0] in dims]
     # variants measured side by side: the list-skin policy (LIST_STEPS: the package's
-    # value vs the earlier 6) for one sample, and 1 vs 2 host threads for a batch of 8
+    # value vs the earlier 6) for one sample, 1 vs 2 host threads for a batch of 8, and two
+    # samples on two threads (one unbatched chain per core)
     variants = [(1, None, None, True), (1, None, 6.0, True), (8, 1, None, True),
-                (8, None, None, True)]
+                (8, None, None, True), (2, None, None, True)]
     default_steps = _hs_host.LIST_STEPS
     # the production list width (NARROW_LIST) matters where the step is small: 2D 0.86
     dense = [] if quick else [((2, 1024, 0.86), [(1, None, None, False), (1, None, None, True),
                                                  (2, None, None, False), (2, None, None, True)])]
+    dense = [d for d in dense if d[0][0] in dims]
     for (dim, n, phi), vs in [(c, variants) for c in cases] + dense:
         for B, workers, steps, narrow in vs:
-            sweeps = int(np.clip(4e7 / (n * B), 50, 3000)) // (10 if quick else 1)
+            # ~4e7 production trial moves per row (>= 10 s at these rates: timing
+            # windows of < 1 s, as the earlier 3000-sweep cap gave at small N, are noise)
+            sweeps = int(np.clip(4e7 / (n * B), 50, 2e5)) // (10 if quick else 1)
             _hs_host.LIST_STEPS = default_steps if steps is None else steps
             _hs_host.NARROW_LIST = narrow
             try:
@@ -118,12 +123,14 @@ def main():
                     help="part 2: equilibration sweeps before production (default sweeps/10)")
     ap.add_argument("--seed", type=int, default=0, help="part 2: sample seed")
     ap.add_argument("--tag", default="", help="suffix of the results files")
+    ap.add_argument("--dims", type=int, nargs="+", default=[2, 3], choices=[2, 3],
+                    help="part 1: dimensions to measure")
     a = ap.parse_args()
     name = ("hardsphere_quick" if a.quick else "hardsphere") + (f"_{a.tag}" if a.tag else "")
     tp, eq, curves = [], [], {}
     t0 = time.strftime("%Y-%m-%d %H:%M")
     if a.part in ("1", "all"):
-        throughput(a.quick, tp)
+        throughput(a.quick, tp, tuple(a.dims))
     if a.part in ("2", "all"):
         equilibration(a.quick, eq, curves, a.n, a.phi_eq, a.sweeps, a.equil_sweeps, a.seed)
     cmd = "python benchmarks/bench_hardsphere.py " + " ".join(sys.argv[1:])

@@ -77,8 +77,10 @@ def summarise(paths, dim, a_grid=None):
     runs = [r for p in ([paths] if isinstance(paths, str) else paths) for r in io.iter_runs(p)]
     for key, attrs, c in runs:
         c = {k: np.asarray(v, float) for k, v in c.items()}
-        # a curve: (sample seed, shear direction)
+        # a curve: (sample seed, shear direction); tau and strain along the shear direction
+        # (an L run stores the lab-frame signs: tau < 0 while it is sheared to -x)
         curve = (int(attrs["seed"]), int(attrs.get("direction", 1)))
+        c["tau"], c["strain"] = curve[1] * c["tau"], curve[1] * c["strain"]
         by_k.setdefault(float(attrs["kappa_m"]), []).append((curve, c))
     jammed0 = {seed for seed, c in by_k.get(0.0, []) if _jammed_at_rest(c, dim)}
     bare = {seed: c for seed, c in by_k.get(0.0, [])}  # kappa_m = 0 curve of each (sample, direction)
