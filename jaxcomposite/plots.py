@@ -131,20 +131,37 @@ def _guides(ax, xs, ys, slopes=(1.5, 2 / 3)):
 
 
 # ---------------------------------------------------------------------------- figures
+#: G~ vs tau~ leaves out points with G below this fraction of the run's largest G: round-off
+#: moduli of floppy states (kappa_m = 0 before shear jamming: ~1e-20 against ~1e-3 jammed).
+FLOPPY_RTOL = 1e-12
+
+
+def _without_floppy(runs):
+    """Runs with G (and so the point) masked as NaN where G <= FLOPPY_RTOL * max G."""
+    out = []
+    for r in runs:
+        g = _arr(r, "G")
+        top = np.max(g[np.isfinite(g)], initial=0.0)
+        out.append(dict(r, G=np.where(g > FLOPPY_RTOL * top, g, np.nan)) if top > 0 else r)
+    return out
+
+
 def plot_stiffening(curves, ax=None, normalise: bool = True, guides: bool = True,
                     show_runs: bool = True, name: str = "kappa_m", colour_values=None,
                     linestyles=None, legend: bool = True):
     """G~ vs tau~ in log-log for several families (paper Fig. 4(a)).
 
     ``normalise``: divide tau and G by G_p (:data:`analysis.G_P`); guides: slopes 3/2
-    (biopolymer-like) and 2/3 (granular shear hardening).
+    (biopolymer-like) and 2/3 (granular shear hardening). Points of floppy states
+    (G <= :data:`FLOPPY_RTOL` x the run's largest G) are left out.
     """
     fig, ax = new_axes(ax)
     sc = 1.0 / an.G_P if normalise else 1.0
     st = _styles(curves.keys(), colour_values, linestyles, name)
     xs, ys = [], []
     for k, v in curves.items():
-        x, y = _draw_family(ax, _runs(v), "tau", "G", st[k], sc, sc, True, show_runs)
+        x, y = _draw_family(ax, _without_floppy(_runs(v)), "tau", "G", st[k], sc, sc, True,
+                            show_runs)
         xs.append(x)
         ys.append(y)
     ax.set_xscale("log")

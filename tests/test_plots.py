@@ -194,3 +194,21 @@ def test_synthetic_run_is_sane():
     r = run(1e-7, 0)
     am = an.alpha_max(r["tau"], r["G"])
     assert 1.3 < am.alpha < 1.7
+
+
+def test_floppy_points_left_out_of_stiffening_plot():
+    # a kappa_m = 0 run: floppy (round-off G ~ 1e-21 at tau ~ 1e-15) until it shear-jams
+    tau = np.concatenate([np.logspace(-16, -14, 5), np.logspace(-8, -4, 9)])
+    G = np.concatenate([np.full(5, 1e-21), 1e-3 * (tau[5:] / 1e-4) ** (2 / 3)])
+    run0 = dict(strain=np.linspace(0, 0.1, tau.size), tau=tau, G=G)
+    run1 = dict(run0, tau=1.1 * tau, G=1.2 * G)
+    for fam in ([run0], [run0, run1]):  # one run, and the ensemble-mean path
+        fig = plots.plot_stiffening({0.0: fam}, normalise=False, guides=False)
+        y = np.concatenate([np.asarray(ln.get_ydata(), float)
+                            for ln in fig.axes[0].get_lines()])
+        y = y[np.isfinite(y) & (y > 0)]  # what a log axis shows
+        assert y.size and y.min() > plots.FLOPPY_RTOL * G.max()
+        assert y.max() > 1e-4  # the jammed branch is drawn
+    # spring curves (G within ~1e-6 of their maximum) lose nothing
+    r = plots._without_floppy([dict(G=np.array([1e-9, 1e-6, 1e-3]))])[0]
+    assert np.all(np.isfinite(r["G"]))
