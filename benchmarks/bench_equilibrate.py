@@ -43,6 +43,11 @@ from jaxcomposite.prepare.sizes import sample_diameters
 WORK = C.RESULTS / "work" / "equil"
 
 
+def _key(m):
+    """Milestone key: 1, 1.0 and "1.0" are the same milestone ("1")."""
+    return f"{float(m):g}"
+
+
 def _path(n, phi_eq, seed):
     return WORK / f"n{n}_phi{phi_eq:g}_s{seed}.npz"
 
@@ -53,7 +58,7 @@ def load(n, phi_eq, seed):
         return None
     z = np.load(p, allow_pickle=False)
     d = {k: z[k] for k in z.files}
-    d["milestones"] = json.loads(str(d["milestones"]))
+    d["milestones"] = {_key(k): v for k, v in json.loads(str(d["milestones"])).items()}
     return d
 
 
@@ -126,18 +131,18 @@ def advance(a, n, seeds, deadline):
             tau = tau_late if np.isfinite(tau_late) else r[2]
             prod = float(d["sweeps"])
             for m in a.milestones:  # measure milestones reached (also after a resume)
-                if np.isfinite(tau) and prod >= m * tau and str(m) not in d["milestones"]:
+                if np.isfinite(tau) and prod >= m * tau and _key(m) not in d["milestones"]:
                     C.log(f"N={n} seed={s}: milestone {m} tau_alpha (prod {prod:.3g}, "
                           f"tau {tau:.3g}): measuring")
                     cell = np.eye(2) * float(d["L"])
                     r = measure_sample(positions(d), d["D"], cell, a.phi_sj, a.phi_test,
                                        a.dphi, a.dgamma, a.n_bisect)
                     r.update(sweeps=prod, tau_alpha=tau, Z=float(np.mean(d["Z"][-5:])))
-                    d["milestones"][str(m)] = r
+                    d["milestones"][_key(m)] = r
                     save(n, a.phi_eq, s, d)
                     C.log(f"  {r}")
             done = (np.isfinite(tau_late) and prod >= a.n_tau * tau_late
-                    and all(str(m) in d["milestones"] for m in a.milestones))
+                    and all(_key(m) in d["milestones"] for m in a.milestones))
             if not done and prod < a.max_sweeps:
                 todo.append(s)
         if not todo or time.time() > deadline:
@@ -224,7 +229,7 @@ def report(a, recs, wall):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = []
+    rows, configs = [], {}
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     for i, ((n, s), d) in enumerate(sorted((k, v) for k, v in recs.items() if v is not None)):
         lags, fs, tau, fs_late, tau_late, fs0, tau0 = analyse(d)
@@ -245,6 +250,9 @@ def report(a, recs, wall):
             row[f"GSJ@{m}"] = 0.5 * (r["gamma_SJ_R"] + r["gamma_SJ_L"])
             ax[1].plot(float(m), r["phi_J"], "o", color=f"C{i}")
         rows.append(row)
+        for r in d["milestones"].values():  # configurations after >= 1 tau_alpha (final estimate)
+            if np.isfinite(tau_late) and float(r["sweeps"]) >= tau_late:
+                configs.setdefault(n, []).append((s, float(r["sweeps"]) / tau_late, r))
     ax[0].axhline(math.exp(-1), c="k", lw=0.6, ls="--")
     ax[0].set(xlabel="lag (sweeps)", ylabel=r"$F_s(2\pi/\langle D\rangle)$",
               title=f"phi_eq = {a.phi_eq}: origins all (solid), late half (dashed), start (dotted)")
@@ -276,7 +284,20 @@ def report(a, recs, wall):
           "them, or those in the second half of the run (after the ageing right after growth; "
           "the n_tau criterion uses this one), or the production start only "
           "(resolution: one chunk). Milestones before the late-half estimate exists use the "
-          "all-origins one.", "", C.md_table(rows, cols), "", f"![F_s]({name}.png)"]
+          "all-origins one.", "", C.md_table(rows, cols), "", f"![F_s]({name}.png)", ""]
+    # the equilibrium ensemble sampled along the chains: milestone configurations after the
+    # first tau_alpha, consecutive ones >= 1 tau_alpha apart (decorrelated)
+    md += [f"Configurations measured after >= 1 tau_alpha (final late-half estimate; milestones "
+           f">= 1 tau_alpha apart): unjammed at phi = {a.phi_test} (phi_J > {a.phi_test}).", "",
+           "| N | configurations | unjammed | phi_J mean | phi_J std | phi_J values (seed: production/tau_alpha) |",
+           "|---|---|---|---|---|---|"]
+    for n in sorted(configs):
+        cs = sorted(configs[n], key=lambda t: (t[0], t[1]))
+        pj = np.array([float(r["phi_J"]) for _, _, r in cs])
+        md.append(f"| {n} | {len(cs)} | {sum(bool(r['unjammed_at_test']) for _, _, r in cs)} | "
+                  f"{pj.mean():.5f} | {pj.std(ddof=1) if pj.size > 1 else float('nan'):.5f} | "
+                  + ", ".join(f"{float(r['phi_J']):.5f} (s{sd}: {m:.1f})" for sd, m, r in cs)
+                  + " |")
     C.write_results(name, {"rows": rows, "command": cmd}, "\n".join(md), False)
 
 
