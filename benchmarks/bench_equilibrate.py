@@ -250,9 +250,11 @@ def report(a, recs, wall):
             row[f"GSJ@{m}"] = 0.5 * (r["gamma_SJ_R"] + r["gamma_SJ_L"])
             ax[1].plot(float(m), r["phi_J"], "o", color=f"C{i}")
         rows.append(row)
-        for r in d["milestones"].values():  # configurations after >= 1 tau_alpha (final estimate)
-            if np.isfinite(tau_late) and float(r["sweeps"]) >= tau_late:
-                configs.setdefault(n, []).append((s, float(r["sweeps"]) / tau_late, r))
+        last = 0.0  # configurations after >= 1 tau_alpha, >= 1 tau_alpha apart (final estimate)
+        for r in sorted(d["milestones"].values(), key=lambda r: float(r["sweeps"])):
+            if np.isfinite(tau_late) and float(r["sweeps"]) - last >= tau_late:
+                last = float(r["sweeps"])
+                configs.setdefault(n, []).append((s, last / tau_late, r))
     ax[0].axhline(math.exp(-1), c="k", lw=0.6, ls="--")
     ax[0].set(xlabel="lag (sweeps)", ylabel=r"$F_s(2\pi/\langle D\rangle)$",
               title=f"phi_eq = {a.phi_eq}: origins all (solid), late half (dashed), start (dotted)")
@@ -287,8 +289,9 @@ def report(a, recs, wall):
           "all-origins one.", "", C.md_table(rows, cols), "", f"![F_s]({name}.png)", ""]
     # the equilibrium ensemble sampled along the chains: milestone configurations after the
     # first tau_alpha, consecutive ones >= 1 tau_alpha apart (decorrelated)
-    md += [f"Configurations measured after >= 1 tau_alpha (final late-half estimate; milestones "
-           f">= 1 tau_alpha apart): unjammed at phi = {a.phi_test} (phi_J > {a.phi_test}).", "",
+    md += [f"Configurations measured after >= 1 tau_alpha, each >= 1 tau_alpha after the previous "
+           f"one counted (final late-half estimate; closer milestones are left out): unjammed at "
+           f"phi = {a.phi_test} (phi_J > {a.phi_test}).", "",
            "| N | configurations | unjammed | phi_J mean | phi_J std | phi_J values (seed: production/tau_alpha) |",
            "|---|---|---|---|---|---|"]
     for n in sorted(configs):
