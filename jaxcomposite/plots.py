@@ -23,17 +23,13 @@ import numpy as np
 from matplotlib import colormaps
 
 from . import analysis as an
+from .plots_runs import _PER_RUN, _REQUIRED, _is_num, group_runs, read_runs
 from .plots_snapshots import min_image_segments, new_axes, plot_force_network, \
     plot_nonaffine_field
 
 __all__ = ["save", "plot_stiffening", "plot_znr", "plot_nonaffinity", "plot_alpha_map",
            "plot_asymmetry", "plot_multiaxial", "plot_force_network", "plot_nonaffine_field",
            "plot_results_file", "read_runs", "group_runs", "min_image_segments"]
-
-CURVE_NAMES = ("strain", "tau", "pressure", "G", "z_nr", "n_rattlers", "energy", "U_na2",
-               "mean_force")
-_REQUIRED = ("strain", "tau", "G")
-
 
 def save(fig, path, dpi: int = 150):
     """Write ``fig`` to ``path`` (format from the suffix; parent folders created)."""
@@ -50,10 +46,6 @@ def _runs(v):
 
 def _arr(run, name):
     return np.asarray(run[name], float).ravel()
-
-
-def _is_num(k):
-    return isinstance(k, (int, float, np.integer, np.floating)) and not isinstance(k, bool)
 
 
 def _styles(keys, colour_values=None, linestyles=None, name="kappa_m"):
@@ -308,86 +300,6 @@ def plot_multiaxial(curves_by_eps, dim: int = 2, ax=None, name: str = "eps"):
     axes[1].set_xlabel(name)
     axes[1].set_ylabel(r"$z_{nr}(\tilde\tau = 0)$")
     return fig
-
-
-# ----------------------------------------------------------------------- result files
-def _attr(v):
-    v = v.decode() if isinstance(v, bytes) else v
-    if isinstance(v, np.ndarray):
-        return tuple(v.ravel().tolist()) if v.size != 1 else _attr(v.item())
-    return v.item() if isinstance(v, np.generic) else v
-
-
-def _orient(cur):
-    """Express tau and strain along the shear direction: a run whose median nonzero
-    value is negative (an L run stored with lab-frame signs) is negated."""
-    for n in ("tau", "strain"):
-        v = cur.get(n)
-        if v is not None:
-            nz = v[np.isfinite(v) & (v != 0)]
-            if nz.size and np.median(nz) < 0:
-                cur[n] = -v
-    return cur
-
-
-def read_runs(path, orient: bool = True):
-    """All runs of a SPEC §6 result file: list of (group name, attrs, curves) with the
-    groups found at any depth (a run group holds at least strain, tau and G). With
-    ``orient``, tau and strain of each run are made positive along its shear direction
-    (see :func:`_orient`)."""
-    import h5py
-
-    out = []
-
-    def visit(name, obj):
-        if isinstance(obj, h5py.Group) and all(
-                n in obj and isinstance(obj[n], h5py.Dataset) for n in _REQUIRED):
-            cur = {n: np.asarray(obj[n][()], float) for n in CURVE_NAMES if n in obj}
-            cur = _orient(cur) if orient else cur
-            out.append((name, {k: _attr(v) for k, v in obj.attrs.items()}, cur))
-
-    with h5py.File(path, "r") as f:
-        f.visititems(visit)
-    return out
-
-
-_PER_RUN = ("seed", "sample", "run_index", "written_utc", "host", "versions", "wall_s",
-            "elapsed_s", "created")
-
-
-def group_runs(runs, ignore=_PER_RUN):
-    """Group ``read_runs`` output into families for the plotting functions.
-
-    Runs are grouped by all attributes except ``ignore`` and ``version*`` ones
-    (per-sample and provenance attributes: seed, host, written_utc, ...), so that the
-    samples of one parameter point are averaged. If only kappa_m varies, families are
-    keyed by kappa_m; else by a label of the varying attributes, coloured by kappa_m,
-    L runs (direction -1) dashed.
-
-    Returns:
-        (curves, colour_values, linestyles, dim) ready for e.g. :func:`plot_stiffening`.
-    """
-    groups: dict = {}
-    for _, attrs, cur in runs:
-        key = tuple(sorted((k, v) for k, v in attrs.items()
-                           if k not in ignore and not k.startswith("version")))
-        groups.setdefault(key, []).append(cur)
-    params = [dict(k) for k in groups]
-    varying = sorted({n for p in params for n in p if any(q.get(n) != p.get(n)
-                                                          for q in params)})
-    dims = {p.get("dim") for p in params} - {None}
-    dim = int(dims.pop()) if len(dims) == 1 else 2
-    if varying in ([], ["kappa_m"]) and all(_is_num(p.get("kappa_m")) for p in params):
-        curves = {float(p["kappa_m"]): g for p, g in zip(params, groups.values(), strict=True)}
-        return dict(sorted(curves.items())), None, None, dim
-    curves, cv, ls = {}, {}, {}
-    for p, g in sorted(zip(params, groups.values(), strict=True), key=lambda t: str(t[0])):
-        lbl = ", ".join(f"{n}={p.get(n)}" for n in varying)
-        curves[lbl] = g
-        if _is_num(p.get("kappa_m")):
-            cv[lbl] = float(p["kappa_m"])
-        ls[lbl] = "--" if p.get("direction") == -1 else "-"
-    return curves, cv, ls, dim
 
 
 def plot_results_file(path, out_dir, ignore=_PER_RUN):
