@@ -11,6 +11,8 @@ equilibration, then production with the step frozen) advanced in chunks of
 with ``start=``) and the unwrapped displacement of every particle since the production
 start are saved atomically to ``benchmarks/results/work/equil/`` - an interrupted run
 (or one stopped by ``--hours``) resumes where it stopped and loses no finished chunk.
+Without a work copy a chain resumes from its committed snapshot in
+``benchmarks/results/equil_chains/`` (``cp results/work/equil/*.npz results/equil_chains/``).
 
 Decorrelation: F_s(k = 2 pi / <D>, dt) with the centre-of-mass drift removed, averaged
 over chunk boundaries as time origins; tau_alpha = the first lag where it falls below 1/e.
@@ -41,6 +43,7 @@ from jaxcomposite.prepare.hardsphere import _tau as tau_from  # first 1/e crossi
 from jaxcomposite.prepare.sizes import sample_diameters
 
 WORK = C.RESULTS / "work" / "equil"
+SNAPSHOTS = C.RESULTS / "equil_chains"  # committed copies of work/ chains (resume from them)
 
 
 def _key(m):
@@ -53,7 +56,11 @@ def _path(n, phi_eq, seed):
 
 
 def load(n, phi_eq, seed):
+    """The chain record: the work copy, else the committed snapshot (``results/equil_chains/``,
+    copied there by hand from work/ so that a chain survives a lost work folder), else None."""
     p = _path(n, phi_eq, seed)
+    if not p.exists():
+        p = SNAPSHOTS / p.name
     if not p.exists():
         return None
     z = np.load(p, allow_pickle=False)
