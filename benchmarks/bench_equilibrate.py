@@ -78,6 +78,19 @@ def save(n, phi_eq, seed, d):
     os.replace(tmp, p)
 
 
+def wilson(k, n, z=1.0):
+    """Wilson score interval of a binomial fraction k/n (z = 1: ~68%); honest at small n
+    and at k = 0 or n, where k/n +- sqrt(f(1-f)/n) collapses to a point.
+
+    >>> [round(x, 3) for x in wilson(2, 2)]
+    [0.667, 1.0]
+    """
+    f = k / n
+    c = (f + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * math.sqrt(f * (1 - f) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return c - h, c + h
+
+
 def fs_multi_origin(U, kvec):
     """F_s(lag) = < cos(k . (du_i - du_com)) > over particles, the d axes and all origins.
 
@@ -299,12 +312,15 @@ def report(a, recs, wall):
     md += [f"Configurations measured after >= 1 tau_alpha, each >= 1 tau_alpha after the previous "
            f"one counted (final late-half estimate; closer milestones are left out): unjammed at "
            f"phi = {a.phi_test} (phi_J > {a.phi_test}).", "",
-           "| N | configurations | unjammed | phi_J mean | phi_J std | phi_J values (seed: production/tau_alpha) |",
-           "|---|---|---|---|---|---|"]
+           "| N | configurations | unjammed | unjammed fraction (68% Wilson interval) | phi_J mean | "
+           "phi_J std | phi_J values (seed: production/tau_alpha) |",
+           "|---|---|---|---|---|---|---|"]
     for n in sorted(configs):
         cs = sorted(configs[n], key=lambda t: (t[0], t[1]))
         pj = np.array([float(r["phi_J"]) for _, _, r in cs])
-        md.append(f"| {n} | {len(cs)} | {sum(bool(r['unjammed_at_test']) for _, _, r in cs)} | "
+        k = sum(bool(r["unjammed_at_test"]) for _, _, r in cs)
+        lo, hi = wilson(k, len(cs))
+        md.append(f"| {n} | {len(cs)} | {k} | {k / len(cs):.2f} [{lo:.2f}, {hi:.2f}] | "
                   f"{pj.mean():.5f} | {pj.std(ddof=1) if pj.size > 1 else float('nan'):.5f} | "
                   + ", ".join(f"{float(r['phi_J']):.5f} (s{sd}: {m:.1f})" for sd, m, r in cs)
                   + " |")
