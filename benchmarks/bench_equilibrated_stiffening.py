@@ -1,10 +1,9 @@
 """Stiffening of packings prepared from long-equilibrated liquids (the paper's state point).
 
     python benchmarks/bench_equilibrated_stiffening.py [--n 256] [--seeds 0 1]
-        [--phi-eq 0.86] [--phi 0.885] [--n-tau 10] [--kappa 0 1e-7 1e-6] [--directions 1 -1]
+        [--phi-eq 0.86] [--phi 0.885] [--n-tau 10] [--kappa 0 1e-7 1e-6] [--directions 1 -1] [--latest]
 
-The swap-MC chains of ``bench_equilibrate.py`` (results/work/equil/, or the committed
-copies results/equil_n<N>_phieq<X>_s<seed>.npz) are taken as the hard-sphere liquid at
+The swap-MC chains of ``bench_equilibrate.py`` are taken as the hard-sphere liquid at
 phi_eq once their production covers ``--n-tau`` tau_alpha (late-half estimate); a chain
 short of that is skipped with a message (``--n-tau 0`` takes any). Each liquid enters the
 package's own scan machinery as its cached hard-sphere stage (``scan._cached_packing``
@@ -14,7 +13,10 @@ production sweeps). Then the bench_stiffening summary over all files: alpha_max 
 and of the ensemble curve with bootstrap SE, Gamma_SJ, U_na^2 peak, G~ / (kappa_m U_na^2 / 2)
 below z_iso, G / G(kappa_m = 0) above z_iso. Writes
 results/stiffening_equilibrated_<tag>.{md,json} and the figures of ``jaxcomposite plot``.
-Rerunning resumes (finished curves are kept).
+Rerunning resumes (finished curves are kept). The chain state each seed's packing came
+from is committed as results/equil_n<N>_phieq<X>_s<seed>.npz and used by default, so a
+rerun from a clean clone reproduces the committed results; ``--latest`` takes the chains as
+bench_equilibrate has advanced them since (work/equil/, else results/equil_chains/).
 """
 
 from __future__ import annotations
@@ -45,9 +47,12 @@ def committed_chain(n, phi_eq, seed):
     return os.path.join(RESULTS, f"equil_n{n}_phieq{phi_eq:g}_s{seed}.npz")
 
 
-def chain(n, phi_eq, seed):
-    """The chain record of bench_equilibrate (work copy first, else the committed one)."""
-    d = load(n, phi_eq, seed)
+def chain(n, phi_eq, seed, latest=False):
+    """The chain state a seed's packing comes from: the committed copy next to the committed
+    results (so that a rerun reproduces them), else - or with ``latest`` - bench_equilibrate's
+    current chain (its work copy, else its committed snapshot)."""
+    d = None if not latest and os.path.exists(committed_chain(n, phi_eq, seed)) else \
+        load(n, phi_eq, seed)
     if d is None and os.path.exists(committed_chain(n, phi_eq, seed)):
         z = np.load(committed_chain(n, phi_eq, seed), allow_pickle=False)
         d = {k: z[k] for k in z.files}
@@ -72,6 +77,9 @@ def main():
     ap.add_argument("--refine-depth", type=int, default=2)
     ap.add_argument("--refine-g-rtol", type=float, default=0.3)
     ap.add_argument("--summarise-only", action="store_true")
+    ap.add_argument("--latest", action="store_true",
+                    help="take bench_equilibrate's current chains, not the committed copies "
+                         "(a new results file per seed: move the old one away first)")
     a = ap.parse_args()
     tag = f"n{a.n}_phieq{a.phi_eq:g}_phi{a.phi:g}"
     work = os.path.join(RESULTS, "work")
@@ -80,7 +88,7 @@ def main():
     paths, used = [], []
     for seed in a.seeds:
         path = os.path.join(work, f"stiffening_equilibrated_{tag}_s{seed}.h5")
-        d = chain(a.n, a.phi_eq, seed)
+        d = chain(a.n, a.phi_eq, seed, a.latest)
         if d is None:
             print(f"seed {seed}: no chain (run bench_equilibrate.py first)", flush=True)
             continue
