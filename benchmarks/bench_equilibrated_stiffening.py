@@ -87,8 +87,18 @@ def main():
     os.makedirs(work, exist_ok=True)
     t0 = time.perf_counter()
     paths, used = [], []
+    summary = os.path.join(RESULTS, f"stiffening_equilibrated_{tag}.json")
+    committed = {}  # seed -> chain info of the committed results (a clean clone's summary)
+    if a.summarise_only and os.path.exists(summary):
+        with open(summary) as f:
+            committed = {int(u["seed"]): u for u in json.load(f)["chains"]}
     for seed in a.seeds:
         path = os.path.join(work, f"stiffening_equilibrated_{tag}_s{seed}.h5")
+        if a.summarise_only and not os.path.exists(path) and seed in committed:
+            path = os.path.join(RESULTS, os.path.basename(path))  # the committed copy
+            paths.append(path)
+            used.append(committed[seed])
+            continue
         d = chain(a.n, a.phi_eq, seed, a.latest)
         if d is None:
             print(f"seed {seed}: no chain (run bench_equilibrate.py first)", flush=True)
@@ -153,7 +163,8 @@ def main():
         json.dump(dict(args=vars(a), chains=used, wall_s=wall, rows=rows), f, indent=1,
                   default=float)
     for p in paths:  # committed copies of the result files (work/ is not tracked)
-        shutil.copyfile(p, os.path.join(RESULTS, os.path.basename(p)))
+        if os.path.abspath(p) != os.path.abspath(os.path.join(RESULTS, os.path.basename(p))):
+            shutil.copyfile(p, os.path.join(RESULTS, os.path.basename(p)))
 
 
 if __name__ == "__main__":

@@ -69,7 +69,9 @@ def summarise(paths, dim, a_grid=None):
     (<tau~>(Gamma), <G~>(Gamma)) on the union of the recorded strains (or ``a_grid``
     log-spaced ones), the paper's average over samples of one preparation); alpha_high: fit over the last
     decade of stress among points with z_nr >= z_iso (the jammed, kappa_m-independent
-    branch); Gamma_SJ (kappa_m = 0): first strain where z_nr reaches z_iso - 0.1;
+    branch), split over the same window into the slopes of z_nr - z_iso and of
+    G / (z_nr - z_iso) (G ~ k (z_nr - z_iso): for Hertz contacts near jamming each would be
+    1/3, k ~ p^(1/3), giving 2/3); Gamma_SJ (kappa_m = 0): first strain where z_nr reaches z_iso - 0.1;
     U_na2 peak and the z_nr there; median G / (kappa_m U_na^2 / 2) below z_iso; median
     G / G(kappa_m = 0) at the same tau above z_iso (per sample, then mean +- SE).
     """
@@ -87,6 +89,7 @@ def summarise(paths, dim, a_grid=None):
     rows = []
     for k in sorted(by_k):
         alphas, highs, t_iso, peaks, z_peak, ratio, gsj, unconv = [], [], [], [], [], [], [], 0
+        highs_dz, highs_per_dz = [], []  # the same window: (z_nr - 2d) and G / (z_nr - 2d)
         to_bare = []  # G(kappa_m) / G(kappa_m = 0) at the same tau, above z_iso
         unconv_paper = 0
         xs, ys, ss, ts, gs = [], [], [], [], []
@@ -113,6 +116,14 @@ def summarise(paths, dim, a_grid=None):
                 f = analysis.power_law_fit(tau[jam], G[jam], top / 10, top)
                 if np.isfinite(f.slope) and f.n >= 3:
                     highs.append(f.slope)
+                above = jam & (z > 2 * dim)
+                if above.sum() >= 3:  # G ~ k(tau) (z_nr - 2d): which factor sets the slope
+                    dz = z[above] - 2 * dim
+                    fz = analysis.power_law_fit(tau[above], dz, top / 10, top)
+                    fr = analysis.power_law_fit(tau[above], G[above] / dz, top / 10, top)
+                    if np.isfinite(fz.slope) and fz.n >= 3:
+                        highs_dz.append(fz.slope)
+                        highs_per_dz.append(fr.slope)
             t_iso.append(analysis.crossing_stress(tau, z, 2 * dim))
             i = int(np.nanargmax(np.where(conv, una, -np.inf)))
             peaks.append(float(una[i]))
@@ -179,6 +190,9 @@ def summarise(paths, dim, a_grid=None):
                          alpha_max_strain_avg=float(st_am),
                          alpha_max_strain_avg_sem=float(st_sem),
                          alpha_high=hi_mean, alpha_high_sem=hi_sem,
+                         alpha_high_dz=ms(highs_dz)[0], alpha_high_dz_sem=ms(highs_dz)[1],
+                         alpha_high_per_dz=ms(highs_per_dz)[0],
+                         alpha_high_per_dz_sem=ms(highs_per_dz)[1],
                          gamma_sj=g_mean, gamma_sj_sem=g_sem,
                          tau_iso=float(np.nanmean(t_iso)) if np.isfinite(t_iso).any() else np.nan,
                          U_na2_peak=float(np.mean(peaks)), z_at_peak=float(np.mean(z_peak)),
@@ -198,16 +212,19 @@ def table(rows, tag, wall):
              "samples already jammed at Gamma = 0 (p > 0, z_nr >= 2d - 0.1).", "",
              "| kappa_m | samples | jammed@0 | alpha_max | alpha_max (mean G at common tau) | "
              "alpha_max (mean curve at common strain, bootstrap SE) | "
-             "alpha high-stress branch | Gamma_SJ | tau~ at z_iso | U_na2 peak | z_nr at peak "
+             "alpha high-stress branch | its split: slope of z_nr - 2d / of G/(z_nr - 2d) "
+             "| Gamma_SJ | tau~ at z_iso | U_na2 peak | z_nr at peak "
              "| G~/(kappa U_na2/2) below z_iso | G/G(kappa_m=0) above z_iso, same tau "
              "| unconverged steps (package / paper criterion) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['kappa_m']:g} | {r['samples']} | {r['jammed_at_rest']} | "
             f"{f.format(r['alpha_max'], r['alpha_sem'])} | {r['alpha_max_ensemble']:.2f} | "
             f"{f.format(r.get('alpha_max_strain_avg', np.nan), r.get('alpha_max_strain_avg_sem', np.nan))} | "
             f"{f.format(r['alpha_high'], r['alpha_high_sem'])} | "
+            f"{f.format(r.get('alpha_high_dz', np.nan), r.get('alpha_high_dz_sem', np.nan))} / "
+            f"{f.format(r.get('alpha_high_per_dz', np.nan), r.get('alpha_high_per_dz_sem', np.nan))} | "
             + (f"{r['gamma_sj']:.4f} +- {r['gamma_sj_sem']:.4f}" if r['kappa_m'] == 0 else "-")
             + f" | {r['tau_iso']:.2e} | {r['U_na2_peak']:.3g} | "
             f"{f.format(r['z_at_peak'], r['z_at_peak_sem'])} | "
@@ -267,7 +284,12 @@ def main():
     out_dir = os.path.join(HERE, "results")
     work = os.path.join(out_dir, "work")
     os.makedirs(work, exist_ok=True)
-    path = os.path.join(work, f"stiffening_{tag}.h5")
+    def h5(t):  # the work file; for re-analysis without one, its committed copy
+        w = os.path.join(work, f"stiffening_{t}.h5")
+        c = os.path.join(out_dir, f"stiffening_{t}.h5")
+        return c if a.summarise_only and not os.path.exists(w) and os.path.exists(c) else w
+
+    path = h5(tag)
     t0 = time.perf_counter()
     jpath = os.path.join(out_dir, f"stiffening_{tag}.json")
     if a.summarise_only:
@@ -281,7 +303,7 @@ def main():
         ctx = Context(params=RelaxParams(max_iter=a.max_iter)) if a.max_iter else Context()
         run_scan(spec, path, progress=True, ctx=ctx)
         wall = time.perf_counter() - t0
-    paths = [path] + [os.path.join(work, f"stiffening_{t}.h5") for t in a.also]
+    paths = [path] + [h5(t) for t in a.also]
     rows = summarise([p for p in paths if os.path.exists(p)], 2, a.ensemble_grid)
     figs = plot_results_file(path, os.path.join(out_dir, f"stiffening_{tag}"))
     md = table(rows, tag, wall)
