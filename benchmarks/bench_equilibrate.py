@@ -249,7 +249,7 @@ def report(a, recs, wall):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows, configs = [], {}
+    rows, configs, every = [], {}, {}
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     for i, ((n, s), d) in enumerate(sorted((k, v) for k, v in recs.items() if v is not None)):
         lags, fs, tau, fs_late, tau_late, fs0, tau0 = analyse(d)
@@ -272,6 +272,8 @@ def report(a, recs, wall):
         rows.append(row)
         last = 0.0  # configurations after >= 1 tau_alpha, >= 1 tau_alpha apart (final estimate)
         for r in sorted(d["milestones"].values(), key=lambda r: float(r["sweeps"])):
+            if np.isfinite(tau_late) and float(r["sweeps"]) >= tau_late:
+                every.setdefault(n, []).append((s, float(r["sweeps"]) / tau_late, r))
             if np.isfinite(tau_late) and float(r["sweeps"]) - last >= tau_late:
                 last = float(r["sweeps"])
                 configs.setdefault(n, []).append((s, last / tau_late, r))
@@ -315,8 +317,9 @@ def report(a, recs, wall):
            "| N | configurations | unjammed | unjammed fraction (68% Wilson interval) | phi_J mean | "
            "phi_J std | phi_J values (seed: production/tau_alpha) |",
            "|---|---|---|---|---|---|---|"]
-    for n in sorted(configs):
-        cs = sorted(configs[n], key=lambda t: (t[0], t[1]))
+    for n, cs in [(n, configs[n]) for n in sorted(configs)] + \
+            [(f"{n}, all after 1 tau_alpha (not independent)", every[n]) for n in sorted(every)]:
+        cs = sorted(cs, key=lambda t: (t[0], t[1]))
         pj = np.array([float(r["phi_J"]) for _, _, r in cs])
         k = sum(bool(r["unjammed_at_test"]) for _, _, r in cs)
         lo, hi = wilson(k, len(cs))
