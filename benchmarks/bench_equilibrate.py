@@ -272,11 +272,13 @@ def report(a, recs, wall):
         rows.append(row)
         last = 0.0  # configurations after >= 1 tau_alpha, >= 1 tau_alpha apart (final estimate)
         for r in sorted(d["milestones"].values(), key=lambda r: float(r["sweeps"])):
-            if np.isfinite(tau_late) and float(r["sweeps"]) >= tau_late:
-                every.setdefault(n, []).append((s, float(r["sweeps"]) / tau_late, r))
-            if np.isfinite(tau_late) and float(r["sweeps"]) - last >= tau_late:
-                last = float(r["sweeps"])
-                configs.setdefault(n, []).append((s, last / tau_late, r))
+            sw = float(r["sweeps"])
+            if not np.isfinite(tau_late) or sw < tau_late:
+                continue
+            every.setdefault(n, []).append((s, sw / tau_late, r))
+            if sw - last >= tau_late:
+                last = sw
+                configs.setdefault(n, []).append((s, sw / tau_late, r))
     ax[0].axhline(math.exp(-1), c="k", lw=0.6, ls="--")
     ax[0].set(xlabel="lag (sweeps)", ylabel=r"$F_s(2\pi/\langle D\rangle)$",
               title=f"phi_eq = {a.phi_eq}: origins all (solid), late half (dashed), start (dotted)")
@@ -314,7 +316,8 @@ def report(a, recs, wall):
     md += [f"Configurations measured after >= 1 tau_alpha, each >= 1 tau_alpha after the previous "
            f"one counted (final late-half estimate; closer milestones are left out): unjammed at "
            f"phi = {a.phi_test} (phi_J > {a.phi_test}).", "",
-           "| N | configurations | unjammed | unjammed fraction (68% Wilson interval) | phi_J mean | "
+           "| N | configurations | unjammed | unjammed fraction (68% Wilson interval) "
+           "| phi_J mean | "
            "phi_J std | phi_J values (seed: production/tau_alpha) |",
            "|---|---|---|---|---|---|---|"]
     for n, cs in [(n, configs[n]) for n in sorted(configs)] + \

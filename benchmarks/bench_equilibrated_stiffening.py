@@ -52,10 +52,10 @@ def chain(n, phi_eq, seed, latest=False):
     """The chain state a seed's packing comes from: the committed copy next to the committed
     results (so that a rerun reproduces them), else - or with ``latest`` - bench_equilibrate's
     current chain (its work copy, else its committed snapshot)."""
-    d = None if not latest and os.path.exists(committed_chain(n, phi_eq, seed)) else \
-        load(n, phi_eq, seed)
-    if d is None and os.path.exists(committed_chain(n, phi_eq, seed)):
-        z = np.load(committed_chain(n, phi_eq, seed), allow_pickle=False)
+    path = committed_chain(n, phi_eq, seed)
+    d = load(n, phi_eq, seed) if latest or not os.path.exists(path) else None
+    if d is None and os.path.exists(path):
+        z = np.load(path, allow_pickle=False)
         d = {k: z[k] for k in z.files}
         d["milestones"] = json.loads(str(d["milestones"]))
     return d

@@ -31,6 +31,7 @@ __all__ = ["save", "plot_stiffening", "plot_znr", "plot_nonaffinity", "plot_alph
            "plot_asymmetry", "plot_multiaxial", "plot_force_network", "plot_nonaffine_field",
            "plot_results_file", "read_runs", "group_runs", "min_image_segments"]
 
+
 def save(fig, path, dpi: int = 150):
     """Write ``fig`` to ``path`` (format from the suffix; parent folders created)."""
     path = os.fspath(path)
