@@ -90,6 +90,7 @@ def summarise(paths, dim, a_grid=None):
     for k in sorted(by_k):
         alphas, highs, t_iso, peaks, z_peak, ratio, gsj, unconv = [], [], [], [], [], [], [], 0
         highs_dz, highs_per_dz = [], []  # the same window: (z_nr - 2d) and G / (z_nr - 2d)
+        flow_sec, flow_drop = [], []  # the same window: median secant / G, fraction of drops
         to_bare = []  # G(kappa_m) / G(kappa_m = 0) at the same tau, above z_iso
         unconv_paper = 0
         xs, ys, ss, ts, gs = [], [], [], [], []
@@ -124,6 +125,15 @@ def summarise(paths, dim, a_grid=None):
                     if np.isfinite(fz.slope) and fz.n >= 3:
                         highs_dz.append(fz.slope)
                         highs_per_dz.append(fr.slope)
+                # plastic flow in that window: the stress-strain secant between consecutive
+                # recorded steps vs the elastic (linear-response) G; elastic loading has
+                # secant = G, steps with rearrangements less, a stress drop < 0
+                win = np.where(jam & (tau >= top / 10))[0]
+                if win.size >= 2:
+                    i0, i1 = win[:-1], win[1:]
+                    sec = np.diff(tau[win]) / np.diff(np.abs(c["strain"])[win])
+                    flow_sec.append(float(np.median(sec / (0.5 * (G[i0] + G[i1])))))
+                    flow_drop.append(float(np.mean(np.diff(tau[win]) < 0)))
             t_iso.append(analysis.crossing_stress(tau, z, 2 * dim))
             i = int(np.nanargmax(np.where(conv, una, -np.inf)))
             peaks.append(float(una[i]))
@@ -193,6 +203,8 @@ def summarise(paths, dim, a_grid=None):
                          alpha_high_dz=ms(highs_dz)[0], alpha_high_dz_sem=ms(highs_dz)[1],
                          alpha_high_per_dz=ms(highs_per_dz)[0],
                          alpha_high_per_dz_sem=ms(highs_per_dz)[1],
+                         flow_secant_over_G=ms(flow_sec)[0], flow_secant_over_G_sem=ms(flow_sec)[1],
+                         flow_drop_fraction=ms(flow_drop)[0],
                          gamma_sj=g_mean, gamma_sj_sem=g_sem,
                          tau_iso=float(np.nanmean(t_iso)) if np.isfinite(t_iso).any() else np.nan,
                          U_na2_peak=float(np.mean(peaks)), z_at_peak=float(np.mean(z_peak)),
@@ -213,10 +225,11 @@ def table(rows, tag, wall):
              "| kappa_m | samples | jammed@0 | alpha_max | alpha_max (mean G at common tau) | "
              "alpha_max (mean curve at common strain, bootstrap SE) | "
              "alpha high-stress branch | its split: slope of z_nr - 2d / of G/(z_nr - 2d) "
+             "| that window: median secant dtau/dGamma / G, fraction of steps with a stress drop "
              "| Gamma_SJ | tau~ at z_iso | U_na2 peak | z_nr at peak "
              "| G~/(kappa U_na2/2) below z_iso | G/G(kappa_m=0) above z_iso, same tau "
              "| unconverged steps (package / paper criterion) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['kappa_m']:g} | {r['samples']} | {r['jammed_at_rest']} | "
@@ -225,6 +238,8 @@ def table(rows, tag, wall):
             f"{f.format(r['alpha_high'], r['alpha_high_sem'])} | "
             f"{f.format(r.get('alpha_high_dz', np.nan), r.get('alpha_high_dz_sem', np.nan))} / "
             f"{f.format(r.get('alpha_high_per_dz', np.nan), r.get('alpha_high_per_dz_sem', np.nan))} | "
+            f"{f.format(r.get('flow_secant_over_G', np.nan), r.get('flow_secant_over_G_sem', np.nan))}"
+            f", {r.get('flow_drop_fraction', np.nan):.2f} | "
             + (f"{r['gamma_sj']:.4f} +- {r['gamma_sj_sem']:.4f}" if r['kappa_m'] == 0 else "-")
             + f" | {r['tau_iso']:.2e} | {r['U_na2_peak']:.3g} | "
             f"{f.format(r['z_at_peak'], r['z_at_peak_sem'])} | "
