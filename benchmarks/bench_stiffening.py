@@ -238,8 +238,8 @@ def table(rows, tag, wall):
             f"{f.format(r['alpha_high'], r['alpha_high_sem'])} | "
             f"{f.format(r.get('alpha_high_dz', np.nan), r.get('alpha_high_dz_sem', np.nan))} / "
             f"{f.format(r.get('alpha_high_per_dz', np.nan), r.get('alpha_high_per_dz_sem', np.nan))} | "
-            f"{f.format(r.get('flow_secant_over_G', np.nan), r.get('flow_secant_over_G_sem', np.nan))}"
-            f", {r.get('flow_drop_fraction', np.nan):.2f} | "
+            + f.format(r.get('flow_secant_over_G', np.nan), r.get('flow_secant_over_G_sem', np.nan))
+            + f", {r.get('flow_drop_fraction', np.nan):.2f} | "
             + (f"{r['gamma_sj']:.4f} +- {r['gamma_sj_sem']:.4f}" if r['kappa_m'] == 0 else "-")
             + f" | {r['tau_iso']:.2e} | {r['U_na2_peak']:.3g} | "
             f"{f.format(r['z_at_peak'], r['z_at_peak_sem'])} | "
