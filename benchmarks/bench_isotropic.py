@@ -189,7 +189,10 @@ def report(rows, a, wall):
           f"kept in the means: {neg} of {npts} points (jammed ones). Points unjammed again "
           "(p < 1e-10: "
           f"the first jammed state found by bisection re-opened on compression): {unjam}. "
-          f"Samples with a non-converged relaxation step: {unconv}. " + eig_txt, "",
+          f"Samples with a non-converged relaxation step: {unconv}. " + eig_txt
+          + f"dz comes in steps of 2/N_nr ~ {2 / a.n:.3f} (one contact): at the lowest p it "
+          "counts the first few excess contacts, which steepens its fit (`--p-lo 1e-4` fits "
+          "the upper two decades only).", "",
           C.md_table(ens_rows, [("law", "law"), ("fit", "fitted exponent"),
                                 ("hertz", "Hertz (O'Hern et al. 2003)")]), "",
           "Ensemble in p bins:", "",
@@ -226,7 +229,9 @@ def _plot(ds, e, path):
     ax[1].loglog(px, 3.0 * px ** (1 / 3), "k--", label="1/3")
     ax[2].loglog(px, 0.3 * px ** (2 / 3), "k--", label="2/3")
     ax[2].loglog(px, 0.3 * px ** (1 / 3), "k:", label="1/3")
-    ax[0].set(xlabel="phi - phi_J", ylabel="p (o), G (s)")
+    ax[0].set(xlabel="phi - phi_J", ylabel="p (o), G (s)", ylim=(1e-9, None))
+    ax[1].set(xlim=(1e-9, None))
+    ax[2].set(xlim=(1e-9, None))
     ax[1].set(xlabel="p", ylabel="z_nr - z_iso")
     ax[2].set(xlabel="p", ylabel="G (o), G/dz (^)")
     for a_ in ax:
