@@ -39,10 +39,9 @@ import numpy as np
 
 import _common as C
 import jaxcomposite as jc
-from jaxcomposite import hessian as hs
-from jaxcomposite import implicit as im
 from jaxcomposite import jamming, protocols
 from jaxcomposite import neighbors as nb
+from jaxcomposite._design_steps import diagnose
 from jaxcomposite._ensemble import bootstrap
 from jaxcomposite._powerlaw import power_law_fit
 
@@ -80,23 +79,18 @@ def sample(n, seed, dphis, n_bisect):
                 wall=time.perf_counter() - t0, **out)
 
 
-@jax.jit
-def _lowest(st, pairs):
-    return im.lowest_eigenvalue(st, pairs, im.active_set(st, pairs))
+_diagnose = jax.jit(diagnose, static_argnums=2)
 
 
 def lowest_mode(st):
     """Lowest eigenvalue of the Hessian on the non-rattlers (zero modes lifted), relative to
-    the mean diagonal stiffness: < 0 means the relaxed state is a saddle, not a minimum
-    (its linear-response G is then not a modulus); dense, so small N only (NaN above 256)."""
+    the mean diagonal stiffness (:func:`jaxcomposite._design_steps.diagnose`): < 0 means the
+    relaxed state is a saddle, not a minimum (its linear-response G is then not a modulus);
+    dense, so small N only (NaN above 256)."""
     n = st.positions.shape[0]
     if n > 256:
         return float("nan")
-    pairs = nb.all_pairs(n)
-    lam = _lowest(st, pairs)
-    b = hs.bonds(st, pairs)
-    scale = np.mean(np.trace(np.asarray(hs.diagonal_blocks(b, n)), axis1=1, axis2=2))
-    return float(lam) / max(float(scale), 1e-300)
+    return float(_diagnose(st, nb.all_pairs(n), "dense")[2])
 
 
 def derived(r):
