@@ -23,6 +23,7 @@ from .schedule import Refine, check_strains, walk
 from .response import response
 
 Array = jnp.ndarray
+BATCH_AXIS = "batch"  # vmap axis name of the batched step
 
 
 def pad_springs(state: State, m: int) -> State:
@@ -77,7 +78,9 @@ def _vstep(states, nl, F, p, predict, method):
     """protocols' quasi-static step, vmapped over the batch (and its neighbour lists)."""
     if nl is None:
         return jax.vmap(lambda s: _step(s, None, F, p, predict, method))(states)
-    return jax.vmap(lambda s, q: _step(s, q, F, p, predict, method))(states, nl)
+    # one shared rebuild decision for the batch (relax_core's batch_axis)
+    return jax.vmap(lambda s, q: _step(s, q, F, p, predict, method, BATCH_AXIS),
+                    axis_name=BATCH_AXIS)(states, nl)
 
 
 _vstep = jax.jit(_vstep, static_argnames=("p", "predict", "method"))

@@ -55,16 +55,19 @@ class Context(NamedTuple):
     predict: bool = True  # start each step from the tangent prediction (jaxcomposite.predict)
 
 
-def _step(state: State, nl, F, p: RelaxParams, predict: bool = False, method: str = "auto"):
-    """Deform by F (affinely, or affine + tangent prediction) and relax."""
+def _step(state: State, nl, F, p: RelaxParams, predict: bool = False, method: str = "auto",
+          batch_axis: str | None = None):
+    """Deform by F (affinely, or affine + tangent prediction) and relax.
+
+    ``batch_axis``: name of the enclosing vmap axis, if any (see ``relax_core``)."""
     if predict:
         state = predicted_deform(state, _pairs(state, nl), F, method)
     else:
         state = deform(state, F)
-    return relax_core(state, nl, p)
+    return relax_core(state, nl, p, batch_axis=batch_axis)
 
 
-step = jax.jit(_step, static_argnames=("p", "predict", "method"))
+step = jax.jit(_step, static_argnames=("p", "predict", "method", "batch_axis"))
 _measure = jax.jit(response, static_argnames=("method", "with_G"))
 
 

@@ -126,7 +126,17 @@ def tolerance(p: "RelaxParams", fs: Array, ks: Array, R: Array) -> Array:
     return jnp.maximum(jnp.minimum(p.atol, p.rtol * fs), floor)
 
 
-def _relax_core(state: State, nl, p: RelaxParams):
+def _relax_core(state: State, nl, p: RelaxParams, batch_axis: str | None = None):
+    """Relax ``state`` (see the module docstring); returns (state, nl, RelaxInfo).
+
+    ``batch_axis``: the axis name of an enclosing :func:`jax.vmap` (e.g. ``"batch"`` in
+    :mod:`jaxcomposite.batch`). The neighbour list is then rebuilt for every member as soon
+    as *any* member's list is stale: with one shared, unbatched predicate the rebuild stays
+    a ``lax.cond``. Without it, vmap turns the per-member ``cond`` into a ``select`` that
+    evaluates the rebuild for all members at every FIRE iteration (measured 17x slower per
+    member, 2D N = 1024). A rebuild of a list that is not stale changes only the order of
+    summation (the contacts are the same), so batched and per-sample runs agree to round-off.
+    """
     n, d = state.positions.shape
     use_nl = nl is not None
     d_max = jnp.max(state.diameters)
@@ -154,6 +164,8 @@ def _relax_core(state: State, nl, p: RelaxParams):
         if not use_nl:
             return nl_, rebuilds
         stale = nb.is_stale(nl_, R, state.cell, d_max)
+        if batch_axis is not None:
+            stale = jax.lax.psum(stale.astype(jnp.int32), batch_axis) > 0
         nl_ = jax.lax.cond(
             stale,
             lambda: nb.rebuild_like(nl_, R, state.cell, state.diameters),
@@ -265,7 +277,7 @@ def _relax_core(state: State, nl, p: RelaxParams):
     return state._replace(positions=R), nl, info
 
 
-relax_core = jax.jit(_relax_core, static_argnames=("p",))
+relax_core = jax.jit(_relax_core, static_argnames=("p", "batch_axis"))
 
 
 def relax(state: State, nl=None, params: RelaxParams | None = None, max_regrow: int = 8,

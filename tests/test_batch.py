@@ -16,6 +16,7 @@ import jaxcomposite as jc
 from jaxcomposite import batch as bt
 from jaxcomposite import neighbors as nb
 from jaxcomposite import protocols as pr
+from jaxcomposite.cell import simple_shear
 
 
 def _packing(seed, n=40, phi=0.88):
@@ -121,3 +122,45 @@ def test_batch_neighbors_use_one_cell_list_grid_and_find_every_pair():
         member = jax.tree_util.tree_map(lambda x, i=i: x[i], lists)
         assert not bool(member.overflow)
         assert _pair_set(member) == _pair_set(own)
+
+
+def _count_primitive(jaxpr, name):
+    """Occurrences of primitive ``name`` in a closed jaxpr, sub-jaxprs included."""
+    count = 0
+    for eqn in jaxpr.eqns:
+        count += eqn.primitive.name == name
+        for sub in jax.core.jaxprs_in_params(eqn.params):
+            count += _count_primitive(sub, name)
+    return count
+
+
+def test_vmapped_relax_with_lists_rebuilds_together_and_equals_loop():
+    # Lists well below the size where they pay, to exercise the rebuild path on a small N.
+    # A strain of 0.15 moves particles by ~0.15 L / 2, beyond the skin: every list goes stale.
+    states = [jc.cure(_packing(s), 1e-3) for s in (5, 6)]
+    m = max(s.springs.shape[0] for s in states)
+    states = [bt.pad_springs(s, m) for s in states]
+    batched = bt.stack(states)
+    lists = bt.batch_neighbors(batched)
+    F = simple_shear(0.15, 2)
+    p = jc.RelaxParams(newton=False)  # FIRE only: the rebuild sits in its loop (less to compile)
+    new, _, info = bt._vstep(batched, lists, F, p, False, "auto")
+    assert np.asarray(info.converged).all()
+    rb = np.asarray(info.rebuilds)
+    assert rb.min() >= 1  # (a member's count stops when its own loop is done)
+    for i, s in enumerate(states):
+        own = jax.tree_util.tree_map(lambda x, i=i: x[i], lists)
+        s1, _, info1 = pr.step(s, own, F, p, False, "auto")
+        assert bool(info1.converged) and int(info1.rebuilds) >= 1
+        e_loop = float(jc.total_energy(s1))
+        e_batch = float(jc.total_energy(jax.tree_util.tree_map(lambda x, i=i: x[i], new)))
+        np.testing.assert_allclose(e_batch, e_loop, rtol=1e-9)
+
+    # The shared decision keeps the rebuild a real lax.cond under vmap; a per-member
+    # predicate would turn every cond into a select that rebuilds at every iteration.
+    def vstep(axis):
+        return jax.make_jaxpr(lambda S, q: jax.vmap(
+            lambda s, q: pr._step(s, q, F, p, False, "auto", axis), axis_name="batch")(S, q)
+        )(batched, lists).jaxpr
+
+    assert _count_primitive(vstep("batch"), "cond") > _count_primitive(vstep(None), "cond")
