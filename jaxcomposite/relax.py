@@ -126,6 +126,11 @@ def tolerance(p: "RelaxParams", fs: Array, ks: Array, R: Array) -> Array:
     return jnp.maximum(jnp.minimum(p.atol, p.rtol * fs), floor)
 
 
+def _where(pred, a, b):
+    """Pytree select: ``a`` where the scalar ``pred`` holds, else ``b``."""
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
+
+
 def _relax_core(state: State, nl, p: RelaxParams, batch_axis: str | None = None):
     """Relax ``state`` (see the module docstring); returns (state, nl, RelaxInfo).
 
@@ -160,12 +165,16 @@ def _relax_core(state: State, nl, p: RelaxParams, batch_axis: str | None = None)
         m = jnp.linalg.norm(F, axis=-1)
         return jnp.mean(m), jnp.max(m)
 
+    def shared(pred):
+        """``pred`` of any member of the enclosing batch (itself without ``batch_axis``)."""
+        if batch_axis is None:
+            return pred
+        return jax.lax.psum(pred.astype(jnp.int32), batch_axis) > 0
+
     def maybe_update(nl_, R, rebuilds):
         if not use_nl:
             return nl_, rebuilds
-        stale = nb.is_stale(nl_, R, state.cell, d_max)
-        if batch_axis is not None:
-            stale = jax.lax.psum(stale.astype(jnp.int32), batch_axis) > 0
+        stale = shared(nb.is_stale(nl_, R, state.cell, d_max))
         nl_ = jax.lax.cond(
             stale,
             lambda: nb.rebuild_like(nl_, R, state.cell, state.diameters),
@@ -209,43 +218,45 @@ def _relax_core(state: State, nl, p: RelaxParams, batch_axis: str | None = None)
         F' = F/c_n and m' = 1/c_n give F'/m' = F: the trajectory is FIRE's, but the
         sqrt(|F|^2 + 1e-6) in jax-md's mixing step now sees |F'| ~ 1, so it no longer
         degrades FIRE into damped MD once |F| << 1e-3. Whenever the mean normalised force
-        has dropped below 1e-2, c_n is renewed (momentum rescaled, velocity kept).
+        has dropped below ``stop`` = max(1e-2, target / c_n), c_n is renewed (momentum
+        rescaled, velocity kept) and the zero-energy rule re-checked.
+
+        One ``while_loop`` of FIRE iterations, the renewal a ``cond`` inside it: vmapped,
+        every member advances by one iteration per trip (nested loops, one per renewal,
+        made members wait for each other's renewals).
         """
         R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
         target = jnp.maximum(tol, switch * fs) if p.newton else tol
 
-        def outer_cond(cc):
-            fire, nl_, it, rb, cn = cc
-            mf, _ = mean_max(fire.force)
-            live = energy(state, pairs_(nl_), positions=fire.position) > u_floor * n
-            return (mf * cn > target) & (it < p.max_iter) & ~overflow_(nl_) & live
-
-        def outer_body(cc):
-            fire, nl_, it, rb, cn = cc
+        def renew(cc):
+            fire, nl_, it, rb, cn, stop, live = cc
             F = fire.force * cn
             cn_new = jnp.maximum(mean_max(F)[0], 1e-300)
             fire = fire.set(force=F / cn_new, momentum=fire.momentum * (cn / cn_new),
                             mass=1.0 / cn_new)
-            stop = jnp.maximum(1e-2, target / cn_new)
+            live = energy(state, pairs_(nl_), positions=fire.position) > u_floor * n
+            return fire, nl_, it, rb, cn_new, jnp.maximum(1e-2, target / cn_new), live
 
-            def cond(ci):
-                fire, nl_, it, rb = ci
-                return ((mean_max(fire.force)[0] > stop) & (it < p.max_iter)
-                        & ~overflow_(nl_))
+        def cond(cc):
+            fire, nl_, it, rb, cn, stop, live = cc
+            mf = mean_max(fire.force)[0]
+            return (mf * cn > target) & (it < p.max_iter) & ~overflow_(nl_) & live
 
-            def body(ci):
-                fire, nl_, it, rb = ci
-                nl_, rb = maybe_update(nl_, fire.position, rb)
-                with jax.numpy_dtype_promotion("standard"):  # jax-md FIRE keeps f16 constants
-                    fire = apply_fn(fire, pairs=pairs_(nl_), scale=cn_new)
-                return fire, nl_, it + 1, rb
-
-            fire, nl_, it, rb = jax.lax.while_loop(cond, body, (fire, nl_, it, rb))
-            return fire, nl_, it, rb, cn_new
+        def body(cc):
+            due = mean_max(cc[0].force)[0] <= cc[5]
+            # renewal where due (all members compute it when any is due, under vmap)
+            cc = jax.lax.cond(shared(due), lambda: _where(due, renew(cc), cc), lambda: cc)
+            fire, nl_, it, rb, cn, stop, live = cc
+            nl2, rb2 = maybe_update(nl_, fire.position, rb)
+            with jax.numpy_dtype_promotion("standard"):  # jax-md FIRE keeps f16 constants
+                fire2 = apply_fn(fire, pairs=pairs_(nl2), scale=cn)
+            # a renewal that found a zero-energy state takes no step (the loop then ends)
+            return _where(live, (fire2, nl2, it + 1, rb2, cn, stop, live), cc)
 
         fire = fresh_fire(R, pairs_(nl_))
-        cc = (fire, nl_, it, rb, jnp.ones((), jnp.float64))
-        fire, nl_, it2, rb, cn = jax.lax.while_loop(outer_cond, outer_body, cc)
+        one = jnp.ones((), jnp.float64)
+        cc = (fire, nl_, it, rb, one, jnp.asarray(jnp.inf), jnp.asarray(True))
+        fire, nl_, it2, rb, cn, _, _ = jax.lax.while_loop(cond, body, cc)
         ev = ev + (it2 - it) + 1
         return fire.position, fire, nl_, it2, ev, ns, rb, switch, fs, tol
 
