@@ -279,9 +279,10 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
     With ``batched`` the kappa_m > 0 curves of one packing and direction run as one
     vmapped batch (:mod:`jaxcomposite.batch`); kappa_m = 0 (no springs) runs alone.
     ``batched="auto"`` batches on accelerators only: on CPU the vmapped lock-step batch
-    measured ~3x slower per curve than the loop (``benchmarks/results/throughput.md``:
-    vmapped while-loops run every member until the slowest is done, and vmapped
-    ``lax.cond`` evaluates both branches), while both give the same curves.
+    gains nothing per member (``benchmarks/results/batch_relax.md``: a relaxation step runs
+    at 0.6-0.9x the loop's throughput per member; vmapped while-loops run every member
+    until the slowest is done, and batched scatter-adds are slower), while both give the
+    same curves.
     With ``shard`` and several local devices the batch axis is split across them
     (padded to a multiple of the device count; the padding is computed and dropped).
 
