@@ -138,9 +138,10 @@ def _relax_core(state: State, nl, p: RelaxParams, batch_axis: str | None = None)
     :mod:`jaxcomposite.batch`). The neighbour list is then rebuilt for every member as soon
     as *any* member's list is stale: with one shared, unbatched predicate the rebuild stays
     a ``lax.cond``. Without it, vmap turns the per-member ``cond`` into a ``select`` that
-    evaluates the rebuild for all members at every FIRE iteration (measured 17x slower per
-    member, 2D N = 1024). A rebuild of a list that is not stale changes only the order of
-    summation (the contacts are the same), so batched and per-sample runs agree to round-off.
+    evaluates the rebuild for all members at every FIRE iteration (measured 16-19x slower per
+    member, 2D N = 256 / 1024, ``benchmarks/bench_batch_relax.py``). A rebuild of a list that
+    is not stale changes only the order of summation (the contacts are the same), so batched
+    and per-sample runs agree to round-off.
     """
     n, d = state.positions.shape
     use_nl = nl is not None

@@ -280,7 +280,7 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
     vmapped batch (:mod:`jaxcomposite.batch`); kappa_m = 0 (no springs) runs alone.
     ``batched="auto"`` batches on accelerators only: on CPU the vmapped lock-step batch
     gains nothing per member (``benchmarks/results/batch_relax.md``: a relaxation step runs
-    at 0.6-0.9x the loop's throughput per member; vmapped while-loops run every member
+    at 0.6-0.97x the loop's throughput per member; vmapped while-loops run every member
     until the slowest is done, and batched scatter-adds are slower), while both give the
     same curves.
     With ``shard`` and several local devices the batch axis is split across them

@@ -148,19 +148,18 @@ def test_vmapped_relax_with_lists_rebuilds_together_and_equals_loop():
     assert np.asarray(info.converged).all()
     rb = np.asarray(info.rebuilds)
     assert rb.min() >= 1  # (a member's count stops when its own loop is done)
-    for i, s in enumerate(states):
-        own = jax.tree_util.tree_map(lambda x, i=i: x[i], lists)
+    own_lists = [jax.tree_util.tree_map(lambda x, i=i: x[i], lists) for i in range(len(states))]
+    for s, own, member in zip(states, own_lists, bt.unstack(new)):
         s1, _, info1 = pr.step(s, own, F, p, False, "auto")
         assert bool(info1.converged) and int(info1.rebuilds) >= 1
         e_loop = float(jc.total_energy(s1))
-        e_batch = float(jc.total_energy(jax.tree_util.tree_map(lambda x, i=i: x[i], new)))
-        np.testing.assert_allclose(e_batch, e_loop, rtol=1e-9)
+        np.testing.assert_allclose(float(jc.total_energy(member)), e_loop, rtol=1e-9)
 
     # The shared decision keeps the rebuild a real lax.cond under vmap; a per-member
     # predicate would turn every cond into a select that rebuilds at every iteration.
     def vstep(axis):
         return jax.make_jaxpr(lambda S, q: jax.vmap(
-            lambda s, q: pr._step(s, q, F, p, False, "auto", axis), axis_name="batch")(S, q)
+            lambda s, q: pr._step(s, q, F, p, False, "auto", axis), axis_name=bt.BATCH_AXIS)(S, q)
         )(batched, lists).jaxpr
 
-    assert _count_primitive(vstep("batch"), "cond") > _count_primitive(vstep(None), "cond")
+    assert _count_primitive(vstep(bt.BATCH_AXIS), "cond") > _count_primitive(vstep(None), "cond")
