@@ -63,6 +63,29 @@ def _best(fn, repeats):
     return min(ts), out
 
 
+def scatter_rows(n: int, B: int, bonds: int = 7433, reps: int = 300) -> dict:
+    """The assembly scatter-add ``zeros.at[i].add(f)`` alone: per member, vmapped vs one.
+
+    Random indices, (bonds, 2) values, ``reps`` scatters in one ``fori_loop``; the
+    bond count default is a cured 2D N = 1024 packing's contacts + springs.
+    """
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(0)
+    i = jnp.asarray(rng.integers(0, n, (B, 2 * bonds)))
+    f = jnp.asarray(rng.normal(size=(B, 2 * bonds, 2)))
+    u = jnp.asarray(rng.normal(size=(B, n, 2)))
+
+    def run(i, f, u):
+        return jax.lax.fori_loop(0, reps, lambda k, v: v + jnp.zeros_like(v).at[i].add(f), u)
+
+    one, batched = jax.jit(run), jax.jit(jax.vmap(run))
+    t1, _ = _best(lambda: one(i[0], f[0], u[0]), 3)
+    tb, _ = _best(lambda: batched(i, f, u), 3)
+    return dict(n=n, B=B, single_ms=1e3 * t1 / reps, vmap_per_member_ms=1e3 * tb / B / reps,
+                ratio=tb / B / t1)
+
+
 def measure(n: int, B: int, kind: str, args) -> list[dict]:
     states = [C.cured(C.jammed(n, PHI, seed=s), KAPPA_M) for s in range(B)]
     m = max(s.springs.shape[0] for s in states)
@@ -124,6 +147,7 @@ def main() -> None:
         for kind in args.kinds:
             for B in args.batch:
                 rows += measure(n, B, kind, args)
+    scat = [scatter_rows(1024, B) for B in args.batch]
     total = time.perf_counter() - t0
     cols = [("n", "N"), ("kind", "step"), ("B", "B"), ("path", "path"),
             ("per_member_s", "s per member"), ("vs_loop", "throughput vs loop"),
@@ -143,11 +167,16 @@ def main() -> None:
         f"fire: FIRE only, {args.fire_iter} iterations after a shear step of "
         f"{args.fire_strain:g}; newton: default relaxation after {args.newton_strain:g}.",
         "", table, "",
+        "The scatter-add alone (`zeros.at[i].add(f)`, N = 1024 rows, 14866 updates, random "
+        "indices; ms per scatter):", "",
+        C.md_table(scat, [("n", "N"), ("B", "B"), ("single_ms", "one system"),
+                          ("vmap_per_member_ms", "vmapped, per member"),
+                          ("ratio", "per-member cost vs one")]), "",
         "s per member: warm wall time / B (best of the repeats). throughput vs loop > 1: the "
         "batch is faster per member than the loop. The FIRE rows run the same iteration "
         "budget in every path.",
     ])
-    C.write_results(args.name, dict(rows=rows, args=vars(args), load_start=load0,
+    C.write_results(args.name, dict(rows=rows, scatter=scat, args=vars(args), load_start=load0,
                                     total_s=total), md, False)
 
 
