@@ -259,6 +259,10 @@ def _relax_core(state: State, nl, p: RelaxParams, batch_axis: str | None = None)
         cc = (fire, nl_, it, rb, one, jnp.asarray(jnp.inf), jnp.asarray(True))
         fire, nl_, it2, rb, cn, _, _ = jax.lax.while_loop(cond, body, cc)
         ev = ev + (it2 - it) + 1
+        # The tolerance follows the force scale, which falls as a packing near jamming
+        # unloads: judged by the stage's starting f_s, FIRE-only runs stopped above their own
+        # final tolerance and were reported unconverged (2D N = 64, phi 0.84-0.85).
+        fs, tol = scale_tol(fire.position, nl_)
         return fire.position, fire, nl_, it2, ev, ns, rb, switch, fs, tol
 
     kit = _newton.Kit(state, n, p, force_fn, mean_max, maybe_update, pairs_, overflow_)

@@ -35,6 +35,20 @@ def test_convergence_contract(pack2d):
     assert np.abs(np.asarray(s2.positions - s.positions)).max() < 1e-8
 
 
+def test_fire_only_stops_at_its_final_tolerance():
+    # Near jamming the force scale f_s falls as the packing unloads, and with it the
+    # tolerance rtol * f_s: a FIRE stage that kept its starting tolerance stopped at
+    # mean|F| ~ 4.8e-13 > rtol * f_s ~ 8e-14 after 2301 of 3000 iterations and reported
+    # itself unconverged (this packing, before the fix).
+    p = rx.RelaxParams(newton=False, max_iter=3000)
+    s, _, info = rx.relax(random_state(64, 2, 0.84, 3), params=p)
+    assert int(info.iterations) < p.max_iter
+    assert float(info.tolerance) < 5e-13  # the relative part decides here
+    assert bool(info.converged)
+    F = np.linalg.norm(np.asarray(forces_j(s)), axis=-1)
+    assert F.mean() <= float(info.tolerance)
+
+
 def test_relax_with_neighbor_list_equals_all_pairs(pack2d):
     s0 = _noisy(pack2d, 1)
     a, _, ia = rx.relax(s0, params=TIGHT)
