@@ -14,8 +14,12 @@ cell) and rebuilds it on device; a capacity overflow is returned as a value and 
 reallocates (:func:`~jaxcomposite.neighbors.grow`) and redoes the step. The pair list valid
 at each converged state R* is kept in the tape and reused, unchanged, by the reverse step:
 it holds every pair within D_ij + skin of R*, so it covers every contact the Hessian sees.
-Samples with lists run one after another (a host loop of one jitted step): under ``vmap``
-the rebuild's ``lax.cond`` would turn into a ``select`` and rebuild at every iteration.
+Samples with lists run one after another (a host loop of one jitted step). A vmapped
+version would pass ``batch_axis`` to :func:`~jaxcomposite.relax.relax_core` (one shared
+rebuild decision, as :mod:`jaxcomposite.batch` does) and grow every member's list to a
+common capacity on overflow; on CPU it would not be faster (a vmapped FIRE step runs at
+0.84-0.92x the loop's throughput per member, ``benchmarks/bench_batch_relax.py``), so it is
+not done.
 
 Eigenvalue check (``eig``): ``"dense"`` eigvalsh of the projected Hessian
 (:func:`jaxcomposite.implicit.lowest_eigenvalue`; N d <= :data:`EIG_DENSE_MAX` by default),
