@@ -88,7 +88,9 @@ def equilibration(quick, rows, curves, n=None, phis=None, sweeps=None, equil=Non
     """Part 2; n / phis / sweeps / equil override the defaults (N = 1024, three phi_eq)."""
     n = n or (256 if quick else 1024)
     budget = ({0.80: (400, 200), 0.84: (400, 200), 0.86: (400, 200)} if quick else
-              {0.80: (40000, 4000), 0.84: (100000, 10000), 0.86: (100000, 10000)})
+              # production long enough for >= 10 tau_alpha at 0.80 and 0.84 (tau ~1e4 / ~1e5
+              # sweeps at N = 256); at 0.86 (tau ~1e7) only the start of the decay (~12 min)
+              {0.80: (100000, 10000), 0.84: (1500000, 100000), 0.86: (2000000, 200000)})
     if phis:
         budget = {p: budget.get(p, (100000, 10000)) for p in phis}
     if sweeps:
