@@ -21,7 +21,10 @@ the criterion uses the origins of the run's second half: a chain is *equilibrate
 its production covers ``n_tau`` of that tau_alpha. At each milestone (production =
 m tau_alpha, m in ``milestones``) the current configuration is measured as in
 ``bench_memory.py``: phi_J by quasi-static Hertz compression (bisected), Gamma_SJ at
-``phi_sj`` in both directions, and whether phi_J > ``phi_test`` (unjammed there).
+``phi_sj`` in both directions, and whether phi_J > ``phi_test`` (unjammed there); the
+configuration is kept in the record (``state@<m>_s`` / ``state@<m>_lab``) for
+``bench_equilibrated_stiffening.py --milestone-states`` (milestones measured before this
+was added have no state).
 
 Writes benchmarks/results/equilibrate[_tag].{md,json,png}.
 """
@@ -159,6 +162,9 @@ def advance(a, n, seeds, deadline):
                                        a.dphi, a.dgamma, a.n_bisect)
                     r.update(sweeps=prod, tau_alpha=tau, Z=float(np.mean(d["Z"][-5:])))
                     d["milestones"][_key(m)] = r
+                    # the configuration itself, so that it can be sheared later
+                    # (bench_equilibrated_stiffening.py --milestone-states)
+                    d[f"state@{_key(m)}_s"], d[f"state@{_key(m)}_lab"] = d["s"], d["lab"]
                     save(n, a.phi_eq, s, d)
                     C.log(f"  {r}")
             done = (np.isfinite(tau_late) and prod >= a.n_tau * tau_late
@@ -294,7 +300,8 @@ def report(a, recs, wall):
     cols = [("n", "N"), ("seed", "seed"), ("sweeps", "production sweeps"),
             ("tau_alpha", "tau_alpha (all origins)"), ("tau_alpha_late", "tau_alpha (late half)"),
             ("tau_alpha_from_start", "tau_alpha (from start)"),
-            ("prod_over_tau", "production / tau_alpha (late half)"), ("Z", "Z"), ("acc_swap", "swap acc."),
+            ("prod_over_tau", "production / tau_alpha (late half)"), ("Z", "Z"),
+            ("acc_swap", "swap acc."),
             ("moves_per_s", "moves/s"), ("hours", "hours")] + [(k, k) for k in keys]
     cmd = ("python benchmarks/bench_equilibrate.py --n " + " ".join(map(str, a.n)) + " --seeds "
            + " ".join(map(str, a.seeds)) + f" --phi-eq {a.phi_eq} --n-tau {a.n_tau:g} "
@@ -303,7 +310,8 @@ def report(a, recs, wall):
     md = [f"# Long swap-MC equilibration at phi_eq = {a.phi_eq} and memory (2D)", "",
           f"Command: `{cmd}` (resumes; {time.strftime('%Y-%m-%d %H:%M')}, this call "
           f"{wall:.0f} s; 2 shared CPU cores).", "",
-          "phi_J@m / unjammed@m / GSJ@m: measured when the production (sweeps@m) reached m tau_alpha "
+          "phi_J@m / unjammed@m / GSJ@m: measured when the production (sweeps@m) reached "
+          "m tau_alpha "
           f"(unjammed = phi_J > {a.phi_test}; GSJ = mean Gamma_SJ of R and L at "
           f"phi = {a.phi_sj}, 0 = jammed at rest). tau_alpha: F_s(2 pi/<D>) = 1/e, "
           "centre-of-mass drift removed, averaged over chunk boundaries as origins: all of "

@@ -44,21 +44,49 @@ from jaxcomposite.plots import plot_results_file  # noqa: E402
 RESULTS = os.path.join(HERE, "results")
 
 
-def committed_chain(n, phi_eq, seed):
-    return os.path.join(RESULTS, f"equil_n{n}_phieq{phi_eq:g}_s{seed}.npz")
+def committed_chain(n, phi_eq, ptag):
+    return os.path.join(RESULTS, f"equil_n{n}_phieq{phi_eq:g}_{ptag}.npz")
 
 
 def chain(n, phi_eq, seed, latest=False):
     """The chain state a seed's packing comes from: the committed copy next to the committed
     results (so that a rerun reproduces them), else - or with ``latest`` - bench_equilibrate's
     current chain (its work copy, else its committed snapshot)."""
-    path = committed_chain(n, phi_eq, seed)
+    path = committed_chain(n, phi_eq, f"s{seed}")
     d = load(n, phi_eq, seed) if latest or not os.path.exists(path) else None
     if d is None and os.path.exists(path):
         z = np.load(path, allow_pickle=False)
         d = {k: z[k] for k in z.files}
         d["milestones"] = json.loads(str(d["milestones"]))
     return d
+
+
+def packings(seed, d, n_tau, spacing, milestone_states):
+    """The packings one chain gives: ``[(tag, record, info)]``.
+
+    Default: the chain's current state (tag ``s<seed>``). With ``milestone_states``: every
+    configuration bench_equilibrate kept at a milestone (tag ``s<seed>m<m>``) that lies
+    >= ``n_tau`` tau_alpha into production and >= ``spacing`` tau_alpha after the previous
+    one taken (tau_alpha: the chain's late-half estimate now), so that the packings of one
+    chain are decorrelated liquids. ``record`` has the keys :func:`positions` reads."""
+    tau = float(analyse(d)[4])
+    if not milestone_states:
+        prod = float(d["sweeps"])
+        return [(f"s{seed}", d, dict(seed=seed, tag=f"s{seed}", production_sweeps=prod,
+                                     tau_alpha_late=tau, production_over_tau=prod / tau))]
+    out, last = [], -np.inf
+    for m, r in sorted(d["milestones"].items(), key=lambda kv: float(kv[1]["sweeps"])):
+        sw = float(r["sweeps"])
+        if f"state@{m}_s" not in d or sw < n_tau * tau or sw - last < spacing * tau:
+            continue
+        last = sw
+        ptag = f"s{seed}m{m}"
+        rec = dict(D=d["D"], L=d["L"], s=d[f"state@{m}_s"], lab=d[f"state@{m}_lab"],
+                   sweeps=np.float64(sw), milestones={m: r})
+        out.append((ptag, rec, dict(seed=seed, tag=ptag, production_sweeps=sw,
+                                    tau_alpha_late=tau, production_over_tau=sw / tau,
+                                    phi_J=float(r["phi_J"]))))
+    return out
 
 
 def main():
@@ -69,6 +97,12 @@ def main():
     ap.add_argument("--phi", type=float, default=0.885)
     ap.add_argument("--n-tau", type=float, default=10.0,
                     help="minimum production / tau_alpha (late half) of a chain to use it")
+    ap.add_argument("--milestone-states", action="store_true",
+                    help="shear every configuration bench_equilibrate kept at a milestone "
+                         "(>= --n-tau in, >= --spacing apart), not the chains' current states")
+    ap.add_argument("--spacing", type=float, default=1.0,
+                    help="with --milestone-states: minimum tau_alpha between two packings "
+                         "of one chain")
     ap.add_argument("--kappa", type=float, nargs="+", default=[0.0, 1e-7, 1e-6])
     ap.add_argument("--directions", type=int, nargs="+", default=[1, -1])
     ap.add_argument("--points", type=int, default=30)
@@ -88,58 +122,60 @@ def main():
     t0 = time.perf_counter()
     paths, used = [], []
     summary = os.path.join(RESULTS, f"stiffening_equilibrated_{tag}.json")
-    committed = {}  # seed -> chain info of the committed results (a clean clone's summary)
+    committed = {}  # packing tag -> chain info of the committed results (a clean clone's summary)
     if a.summarise_only and os.path.exists(summary):
         with open(summary) as f:
-            committed = {int(u["seed"]): u for u in json.load(f)["chains"]}
+            committed = {u.get("tag", f"s{u['seed']}"): u for u in json.load(f)["chains"]}
     for seed in a.seeds:
-        path = os.path.join(work, f"stiffening_equilibrated_{tag}_s{seed}.h5")
-        if a.summarise_only and not os.path.exists(path) and seed in committed:
-            path = os.path.join(RESULTS, os.path.basename(path))  # the committed copy
-            paths.append(path)
-            used.append(committed[seed])
-            continue
-        d = chain(a.n, a.phi_eq, seed, a.latest)
-        if d is None:
-            print(f"seed {seed}: no chain (run bench_equilibrate.py first)", flush=True)
-            continue
-        cache = path + ".cache"
-        info_path = os.path.join(cache, "chain.json")  # the chain state the packing came from
-        if os.path.exists(info_path):
-            with open(info_path) as f:
-                info = json.load(f)
-        else:
-            tau_late = float(analyse(d)[4])
-            prod = float(d["sweeps"])
-            info = dict(seed=seed, production_sweeps=prod, tau_alpha_late=tau_late,
-                        production_over_tau=prod / tau_late if np.isfinite(tau_late) else np.nan)
-        if not a.summarise_only:
-            if not os.path.exists(info_path):
-                if not info["production_over_tau"] >= a.n_tau:
-                    print(f"seed {seed}: production {info['production_sweeps']:.3g} sweeps = "
-                          f"{info['production_over_tau']:.2f} tau_alpha < {a.n_tau:g}: skipped",
-                          flush=True)
-                    continue
-                os.makedirs(cache, exist_ok=True)
-                with open(info_path, "w") as f:
-                    json.dump(info, f)
-                # a committed copy of the chain state the packing comes from
-                np.savez(committed_chain(a.n, a.phi_eq, seed),
-                         **{k: (json.dumps(v) if k == "milestones" else v) for k, v in d.items()})
-            spec = dict(dim=2, n=a.n, samples=1, seed=seed, phi_eq=[a.phi_eq], phi=[a.phi],
-                        kappa_m=list(a.kappa), directions=list(a.directions),
-                        strain_min=a.strain_min, strain_max=a.strain_max,
-                        strain_points=a.points, dgamma_max=a.dgamma_max,
-                        refine_depth=a.refine_depth, refine_g_rtol=a.refine_g_rtol,
-                        hs_sweeps=int(info["production_sweeps"]), newton="lm", predict=False)
-            s = scan.check_spec(spec)
-            pkey, ps = next((u[0], u[1]) for u in scan.units(s))
-            liquid = (positions(d), np.asarray(d["D"]), np.eye(2) * float(d["L"]))
-            scan._cached_packing(cache, pkey, ps, progress=True, hard_sphere=liquid)
-            scan.run_scan(spec, path, progress=True)
-        if os.path.exists(path):
-            paths.append(path)
-            used.append(info)
+        d = (load(a.n, a.phi_eq, seed) if a.milestone_states
+             else chain(a.n, a.phi_eq, seed, a.latest))
+        todo = [] if d is None else packings(seed, d, a.n_tau, a.spacing, a.milestone_states)
+        if a.summarise_only:  # committed packings a clean clone has no chain or work file for
+            todo += [(t, None, u) for t, u in committed.items()
+                     if u["seed"] == seed and t not in {p[0] for p in todo}]
+        if not todo:
+            print(f"seed {seed}: no chain or no packing (run bench_equilibrate.py first)",
+                  flush=True)
+        for ptag, rec, info in todo:
+            path = os.path.join(work, f"stiffening_equilibrated_{tag}_{ptag}.h5")
+            if a.summarise_only and not os.path.exists(path) and ptag in committed:
+                paths.append(os.path.join(RESULTS, os.path.basename(path)))  # committed copy
+                used.append(committed[ptag])
+                continue
+            cache = path + ".cache"
+            info_path = os.path.join(cache, "chain.json")  # the state the packing came from
+            if os.path.exists(info_path):
+                with open(info_path) as f:
+                    info = json.load(f)
+            if not a.summarise_only:
+                if not os.path.exists(info_path):
+                    if not info["production_over_tau"] >= a.n_tau:
+                        print(f"{ptag}: production {info['production_sweeps']:.3g} sweeps = "
+                              f"{info['production_over_tau']:.2f} tau_alpha < {a.n_tau:g}: "
+                              "skipped", flush=True)
+                        continue
+                    os.makedirs(cache, exist_ok=True)
+                    with open(info_path, "w") as f:
+                        json.dump(info, f)
+                    # a committed copy of the chain state the packing comes from
+                    np.savez(committed_chain(a.n, a.phi_eq, ptag),
+                             **{k: (json.dumps(v) if k == "milestones" else v)
+                                for k, v in rec.items()})
+                spec = dict(dim=2, n=a.n, samples=1, seed=seed, phi_eq=[a.phi_eq],
+                            phi=[a.phi], kappa_m=list(a.kappa), directions=list(a.directions),
+                            strain_min=a.strain_min, strain_max=a.strain_max,
+                            strain_points=a.points, dgamma_max=a.dgamma_max,
+                            refine_depth=a.refine_depth, refine_g_rtol=a.refine_g_rtol,
+                            hs_sweeps=int(info["production_sweeps"]), newton="lm",
+                            predict=False)
+                s = scan.check_spec(spec)
+                pkey, ps = next((u[0], u[1]) for u in scan.units(s))
+                liquid = (positions(rec), np.asarray(rec["D"]), np.eye(2) * float(rec["L"]))
+                scan._cached_packing(cache, pkey, ps, progress=True, hard_sphere=liquid)
+                scan.run_scan(spec, path, progress=True)
+            if os.path.exists(path):
+                paths.append(path)
+                used.append(info)
     if not paths:
         sys.exit("no results to summarise")
     wall = time.perf_counter() - t0
@@ -147,13 +183,17 @@ def main():
     figs = []
     for p, u in zip(paths, used):
         figs += plot_results_file(p, os.path.join(RESULTS, f"stiffening_equilibrated_{tag}",
-                                                  f"s{u['seed']}"))
+                                                  u.get("tag", f"s{u['seed']}")))
     md = table(rows, "equilibrated_" + tag, wall)
-    chains = "\n".join(f"- seed {u['seed']}: production {u['production_sweeps']:.3g} sweeps, "
-                       f"tau_alpha (late half) {u['tau_alpha_late']:.3g}, "
-                       f"{u['production_over_tau']:.1f} tau_alpha" for u in used)
+    chains = "\n".join(
+        f"- {u.get('tag', 's' + str(u['seed']))}: production {u['production_sweeps']:.3g} sweeps, "
+        f"tau_alpha (late half) {u['tau_alpha_late']:.3g}, "
+        f"{u['production_over_tau']:.1f} tau_alpha"
+        + (f", phi_J {u['phi_J']:.5f}" if "phi_J" in u else "") for u in used)
+    what = ("configurations kept at the chains' milestones, >= "
+            f"{a.spacing:g} tau_alpha apart" if a.milestone_states else "one packing per chain")
     md += ("\n\nLiquids: swap-MC chains of bench_equilibrate.py at phi_eq = "
-           f"{a.phi_eq:g}, N = {a.n} (one packing per chain; curves in directions "
+           f"{a.phi_eq:g}, N = {a.n} ({what}; curves in directions "
            f"{a.directions} count as separate curves):\n{chains}\n\nFigures: "
            + ", ".join(os.path.relpath(p, RESULTS) for p in figs) + "\n")
     print(md)
