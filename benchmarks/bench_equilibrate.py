@@ -21,7 +21,8 @@ the criterion uses the origins of the run's second half: a chain is *equilibrate
 its production covers ``n_tau`` of that tau_alpha. At each milestone (production =
 m tau_alpha, m in ``milestones``) the current configuration is measured as in
 ``bench_memory.py``: phi_J by quasi-static Hertz compression (bisected), Gamma_SJ at
-``phi_sj`` in both directions, and whether phi_J > ``phi_test`` (unjammed there); the
+``phi_sj`` in both directions (not with ``--no-gamma-sj``), and whether phi_J >
+``phi_test`` (unjammed there); the
 configuration is kept in the record (``state@<m>_s`` / ``state@<m>_lab``) for
 ``bench_equilibrated_stiffening.py --milestone-states`` (milestones measured before this
 was added have no state).
@@ -158,7 +159,8 @@ def advance(a, n, seeds, deadline):
                     C.log(f"N={n} seed={s}: milestone {m} tau_alpha (prod {prod:.3g}, "
                           f"tau {tau:.3g}): measuring")
                     cell = np.eye(2) * float(d["L"])
-                    r = measure_sample(positions(d), d["D"], cell, a.phi_sj, a.phi_test,
+                    r = measure_sample(positions(d), d["D"], cell,
+                                       None if a.no_gamma_sj else a.phi_sj, a.phi_test,
                                        a.dphi, a.dgamma, a.n_bisect)
                     r.update(sweeps=prod, tau_alpha=tau, Z=float(np.mean(d["Z"][-5:])))
                     d["milestones"][_key(m)] = r
@@ -230,6 +232,9 @@ def main():
     ap.add_argument("--hours", type=float, default=24.0, help="stop (resumable) after this")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--phi-sj", type=float, default=0.880)
+    ap.add_argument("--no-gamma-sj", action="store_true",
+                    help="milestones measure phi_J only (Gamma_SJ is ~70%% of a milestone's "
+                         "cost at N = 512)")
     ap.add_argument("--phi-test", type=float, default=0.885)
     ap.add_argument("--dphi", type=float, default=2e-3)
     ap.add_argument("--dgamma", type=float, default=2e-3)

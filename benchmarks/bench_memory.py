@@ -55,7 +55,9 @@ def measure_sample(pos, dia, cell, phi_sj, phi_test, dphi=2e-3, dgamma=2e-3, n_b
     out = dict(phi_J=float(jp.value), phi_J_bracket=[float(x) for x in jp.bracket],
                unjammed_at_test=bool(jp.value > phi_test), t_phiJ=time.perf_counter() - t0)
     gs = {}
-    if np.isfinite(jp.value) and jp.value > phi_sj:
+    if phi_sj is None:  # not asked for
+        gs = {"R": float("nan"), "L": float("nan")}
+    elif np.isfinite(jp.value) and jp.value > phi_sj:
         s2, _, h = protocols.compress(s, phi_sj)
         for direction, name in ((1, "R"), (-1, "L")):
             g = jamming.shear_jamming_strain(s2, direction, dgamma=dgamma, gamma_max=0.5,
