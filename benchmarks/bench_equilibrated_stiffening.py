@@ -66,9 +66,11 @@ def packings(seed, d, n_tau, spacing, milestone_states):
 
     Default: the chain's current state (tag ``s<seed>``). With ``milestone_states``: every
     configuration bench_equilibrate kept at a milestone (tag ``s<seed>m<m>``) that lies
-    >= ``n_tau`` tau_alpha into production and >= ``spacing`` tau_alpha after the previous
-    one taken (tau_alpha: the chain's late-half estimate now), so that the packings of one
-    chain are decorrelated liquids. ``record`` has the keys :func:`positions` reads."""
+    >= ``n_tau`` tau_alpha into production (the chain's late-half estimate now) and
+    >= ``spacing`` tau_alpha after the previous one taken, in the tau_alpha the chain had
+    when that milestone was measured (so the set does not change as the chain grows and
+    its estimate drifts), so that the packings of one chain are decorrelated liquids.
+    ``record`` has the keys :func:`positions` reads."""
     tau = float(analyse(d)[4])
     if not milestone_states:
         prod = float(d["sweeps"])
@@ -77,7 +79,8 @@ def packings(seed, d, n_tau, spacing, milestone_states):
     out, last = [], -np.inf
     for m, r in sorted(d["milestones"].items(), key=lambda kv: float(kv[1]["sweeps"])):
         sw = float(r["sweeps"])
-        if f"state@{m}_s" not in d or sw < n_tau * tau or sw - last < spacing * tau:
+        if (f"state@{m}_s" not in d or sw < n_tau * tau
+                or sw - last < spacing * float(r["tau_alpha"])):
             continue
         last = sw
         ptag = f"s{seed}m{m}"
@@ -103,6 +106,9 @@ def main():
     ap.add_argument("--spacing", type=float, default=1.0,
                     help="with --milestone-states: minimum tau_alpha between two packings "
                          "of one chain")
+    ap.add_argument("--only", nargs="+", default=None,
+                    help="run only these packings (tags s<seed> / s<seed>m<m>): split the "
+                         "packings over processes, then --summarise-only combines them")
     ap.add_argument("--kappa", type=float, nargs="+", default=[0.0, 1e-7, 1e-6])
     ap.add_argument("--directions", type=int, nargs="+", default=[1, -1])
     ap.add_argument("--points", type=int, default=30)
@@ -136,6 +142,8 @@ def main():
         if not todo:
             print(f"seed {seed}: no chain or no packing (run bench_equilibrate.py first)",
                   flush=True)
+        if a.only is not None:
+            todo = [p for p in todo if p[0] in a.only]
         for ptag, rec, info in todo:
             path = os.path.join(work, f"stiffening_equilibrated_{tag}_{ptag}.h5")
             if a.summarise_only and not os.path.exists(path) and ptag in committed:
