@@ -4,11 +4,19 @@ Hertzian particles embedded in a Voronoi spring-network matrix, prepared with
 structural memory, sheared quasi-statically, with exact linear-response moduli.
 
 Importing the package turns on float64 (``jax_enable_x64``): all mechanics is float64.
+It also runs CPU computations synchronously (``jax_cpu_enable_async_dispatch = False``;
+effective when the package is imported before the first computation - importing jax_md
+runs one): with asynchronous dispatch, long N = 512 scans whose Newton stage calls the
+sparse host solver (a ``pure_callback`` inside ``while_loop``) hung twice in ~25 curves,
+every XLA thread idle and the dispatch worker waiting for an input that never became
+ready - the hang of jax-ml/jax#25861 (open), whose workaround this is. Each step is one
+large jitted computation, so little overlap is given up (not measured).
 """
 
 import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
+_jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 
 def _cache_from_env() -> None:

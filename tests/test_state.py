@@ -97,3 +97,22 @@ def test_check_cell_rejects_too_small_cell():
                       rest_lengths=[1.0], kappa_m=1e-3)
     with pytest.raises(ValueError, match="cell"):
         cl.check_cell(s, margin=0.2)
+
+
+def test_import_sets_float64_and_synchronous_cpu_dispatch():
+    """A fresh interpreter that imports jaxcomposite first computes in float64 and runs CPU
+    computations synchronously (the workaround for jax-ml/jax#25861, see the package
+    docstring); the flag must hold for the backend created after the import."""
+    import subprocess
+    import sys
+
+    code = ("import jaxcomposite, jax, jax.numpy as jnp\n"
+            "from jax._src import xla_bridge as xb\n"
+            "x = jnp.ones(3) / 3\n"
+            "print(x.dtype, jax.config.read('jax_cpu_enable_async_dispatch'),"
+            " list(xb._backends))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, env={**__import__("os").environ,
+                                           "JAXCOMPOSITE_CACHE": "off"})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[:3] == ["float64", "False", "['cpu']"], out.stdout
