@@ -8,9 +8,10 @@ It also runs CPU computations synchronously (``jax_cpu_enable_async_dispatch = F
 effective when the package is imported before the first computation - importing jax_md
 runs one): with asynchronous dispatch, long N = 512 scans whose Newton stage calls the
 sparse host solver (a ``pure_callback`` inside ``while_loop``) hung 3 times in 16 curves
-(each at the first step of a packing's third curve), every XLA thread idle and the dispatch worker waiting for an input that never became
-ready - the hang of jax-ml/jax#25861 (open), whose workaround this is. Each step is one
-large jitted computation, so little overlap is given up (not measured).
+(each at the first step of a packing's third curve), every XLA thread idle and the
+dispatch worker waiting for an input that never became ready - the hang of
+jax-ml/jax#25861 (open), whose workaround this is. Each step is one large jitted
+computation, so little overlap is given up (not measured).
 """
 
 import jax as _jax
