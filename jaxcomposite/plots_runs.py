@@ -66,15 +66,15 @@ def read_runs(path, orient: bool = True):
 
 
 _PER_RUN = ("seed", "sample", "run_index", "written_utc", "host", "versions", "wall_s",
-            "elapsed_s", "created")
+            "elapsed_s", "created", "n_unconverged")
 
 
 def group_runs(runs, ignore=_PER_RUN):
     """Group ``read_runs`` output into families for the plotting functions.
 
     Runs are grouped by all attributes except ``ignore`` and ``version*`` ones
-    (per-sample and provenance attributes: seed, host, written_utc, ...), so that the
-    samples of one parameter point are averaged. If only kappa_m varies, families are
+    (per-sample, diagnostic and provenance attributes: seed, n_unconverged, host,
+    written_utc, ...), so that the samples of one parameter point are averaged. If only kappa_m varies, families are
     keyed by kappa_m; else by a label of the varying attributes, coloured by kappa_m,
     L runs (direction -1) dashed.
 

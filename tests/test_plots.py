@@ -170,14 +170,16 @@ def test_plot_results_file_mixed_directions(tmp_path):
                 g.create_dataset(name, data=d * v if name in ("strain", "tau") else v)
             g.attrs.update(dict(kappa_m=1e-7, phi=0.885, phi_eq=0.86, seed=seed, dim=2,
                                 n=64, direction=d, gamma_prep=0.05,
-                                written_utc=f"2025-01-0{i + 1}", host=f"node{i}"))
+                                written_utc=f"2025-01-0{i + 1}", host=f"node{i}",
+                                n_unconverged=i))
     runs = plots.read_runs(h5)
     for _, attrs, cur in runs:
         assert np.all(cur["tau"] >= 0) and np.all(cur["strain"] >= 0)
     assert len(plots.read_runs(h5, orient=False)) == 4
     paths = plots.plot_results_file(h5, tmp_path / "rl")
     assert len(paths) == 3
-    # provenance attributes do not split ensembles: two families (R, L), both averaged
+    # provenance and diagnostic attributes do not split ensembles: two families (R, L),
+    # both averaged
     curves, cv, ls, dim = plots.group_runs(runs)
     assert sorted(curves) == ["direction=-1", "direction=1"] and dim == 2
     assert all(len(v) == 2 for v in curves.values())
