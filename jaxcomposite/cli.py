@@ -4,7 +4,7 @@
     jaxcomposite prepare --dim D --n N --phi-eq X --phi Y [...] --seed S --out FILE.h5
     jaxcomposite demo [--out DIR]
     jaxcomposite scan SPEC.toml [--out RESULTS.h5]
-    jaxcomposite plot RESULTS.h5 [--out DIR]
+    jaxcomposite plot RESULTS.h5 [MORE.h5 ...] [--out DIR]
 
 Bad arguments exit with status 2 and a message naming the argument and its valid range,
 before any work. Long work shows progress bars on stderr.
@@ -117,11 +117,12 @@ def cmd_scan(a) -> int:
 
 
 def cmd_plot(a) -> int:
-    if not os.path.exists(a.results):
-        return _err(f"RESULTS: file {a.results!r} does not exist")
+    for r in a.results:
+        if not os.path.exists(r):
+            return _err(f"RESULTS: file {r!r} does not exist")
     from .plots import plot_results_file
 
-    out = a.out or os.path.dirname(os.path.abspath(a.results))
+    out = a.out or os.path.dirname(os.path.abspath(a.results[0]))
     os.makedirs(out, exist_ok=True)
     for p in plot_results_file(a.results, out):
         print(f"figure: {p}")
@@ -198,8 +199,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="merge the N part files into RESULTS.h5 and exit")
     s.set_defaults(fn=cmd_scan)
 
-    pl = sub.add_parser("plot", help="figures from a results file")
-    pl.add_argument("results", metavar="RESULTS.h5")
+    pl = sub.add_parser("plot", help="figures from a results file (several: runs pooled)")
+    pl.add_argument("results", metavar="RESULTS.h5", nargs="+")
     pl.add_argument("--out", default=None, metavar="DIR")
     pl.set_defaults(fn=cmd_plot)
 

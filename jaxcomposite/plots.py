@@ -308,10 +308,20 @@ def plot_results_file(path, out_dir, ignore=_PER_RUN):
     result file; PNGs ``stiffening.png``, ``z_nr.png``, ``nonaffinity.png`` written to
     ``out_dir`` (the last two when the curves exist); returns their paths. Runs found
     anywhere in the file (:func:`read_runs`), grouped by :func:`group_runs`.
+
+    ``path`` may also be a sequence of result files (e.g. one per packing or per
+    process): their runs are pooled before grouping, so the samples of one parameter
+    point average across files.
     """
-    runs = read_runs(path)
-    if not runs:
-        raise ValueError(f"{path}: no run groups with datasets {', '.join(_REQUIRED)}")
+    paths = [path] if isinstance(path, (str, os.PathLike)) else list(path)
+    if not paths:
+        raise ValueError("plot_results_file: no result files given")
+    runs = []
+    for p in paths:
+        got = read_runs(p)
+        if not got:
+            raise ValueError(f"{p}: no run groups with datasets {', '.join(_REQUIRED)}")
+        runs += got
     curves, cv, ls, dim = group_runs(runs, ignore)
     os.makedirs(out_dir, exist_ok=True)
     paths = [save(plot_stiffening(curves, colour_values=cv, linestyles=ls),

@@ -183,6 +183,8 @@ def test_scan_and_plot_bad_paths(capsys, tmp_path):
     assert rc != 0 and "bogus_key" in err
     rc, _, err = _run(capsys, "plot", str(tmp_path / "none.h5"))
     assert rc != 0 and "RESULTS" in err
+    rc, _, err = _run(capsys, "plot", str(bad), str(tmp_path / "other.h5"))
+    assert rc != 0 and "other.h5" in err
 
 
 @pytest.mark.slow

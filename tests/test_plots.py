@@ -160,6 +160,25 @@ def test_plot_results_file(tmp_path):
         assert_png(p)
 
 
+def test_plot_results_file_pools_several_files(tmp_path):
+    a, b = tmp_path / "a.h5", tmp_path / "b.h5"
+    write_results(a)
+    write_results(b)
+    runs = plots.read_runs(a) + plots.read_runs(b)
+    curves, _, _, _ = plots.group_runs(runs)
+    assert list(curves) == [1e-7, 1e-6] and all(len(v) == 6 for v in curves.values())
+    paths = plots.plot_results_file([a, b], tmp_path / "pooled")
+    assert len(paths) == 3
+    for p in paths:
+        assert_png(p)
+    empty = tmp_path / "empty.h5"
+    h5py.File(empty, "w").close()
+    with pytest.raises(ValueError, match="empty.h5"):
+        plots.plot_results_file([a, empty], tmp_path / "e")
+    with pytest.raises(ValueError, match="no result files"):
+        plots.plot_results_file([], tmp_path / "e")
+
+
 def test_plot_results_file_mixed_directions(tmp_path):
     h5 = tmp_path / "rl.h5"
     with h5py.File(h5, "w") as f:
