@@ -13,7 +13,8 @@ in both directions, one results file per seed (``hs_sweeps`` in its spec = the c
 production sweeps). Then the bench_stiffening summary over all files: alpha_max per curve
 and of the ensemble curve with bootstrap SE, Gamma_SJ, U_na^2 peak, G~ / (kappa_m U_na^2 / 2)
 below z_iso, G / G(kappa_m = 0) above z_iso. Writes
-results/stiffening_equilibrated_<tag>.{md,json} and the figures of ``jaxcomposite plot``.
+results/stiffening_equilibrated_<tag>.{md,json} and the figures of ``jaxcomposite plot``
+per packing (``<tag>/<packing>/``) and of all packings pooled (``<tag>/all/``).
 Rerunning resumes (finished curves are kept). The chain state each seed's packing came
 from is committed as results/equil_n<N>_phieq<X>_s<seed>.npz and used by default, so a
 rerun from a clean clone reproduces the committed results; ``--latest`` takes the chains as
@@ -189,6 +190,9 @@ def main():
     wall = time.perf_counter() - t0
     rows = summarise(paths, 2)
     figs = []
+    if len(paths) > 1:  # every packing pooled: the ensemble figure
+        figs += plot_results_file(paths, os.path.join(RESULTS, f"stiffening_equilibrated_{tag}",
+                                                      "all"))
     for p, u in zip(paths, used):
         figs += plot_results_file(p, os.path.join(RESULTS, f"stiffening_equilibrated_{tag}",
                                                   u.get("tag", f"s{u['seed']}")))
