@@ -67,13 +67,15 @@ def summarise(paths, dim, a_grid=None):
     alpha_max: largest exponent over half-decade windows of G~(tau~) (per sample; of the
     ensemble-mean G at common tau; and of the ensemble curve at fixed strain,
     (<tau~>(Gamma), <G~>(Gamma)) on the union of the recorded strains (or ``a_grid``
-    log-spaced ones), the paper's average over samples of one preparation); alpha_high: fit over the last
-    decade of stress among points with z_nr >= z_iso (the jammed, kappa_m-independent
-    branch), split over the same window into the slopes of z_nr - z_iso and of
-    G / (z_nr - z_iso) (G ~ k (z_nr - z_iso): for Hertz contacts near jamming each would be
-    1/3, k ~ p^(1/3), giving 2/3); Gamma_SJ (kappa_m = 0): first strain where z_nr reaches z_iso - 0.1;
-    U_na2 peak and the z_nr there; median G / (kappa_m U_na^2 / 2) below z_iso; median
-    G / G(kappa_m = 0) at the same tau above z_iso (per sample, then mean +- SE).
+    log-spaced ones), the paper's average over samples of one preparation);
+    alpha_high: fit over the last decade of stress among points with z_nr >= z_iso (the
+    jammed, kappa_m-independent branch; per sample, and on the ensemble curve at fixed
+    strain where its mean z_nr >= z_iso), split over the same window into the slopes of
+    z_nr - z_iso and of G / (z_nr - z_iso) (G ~ k (z_nr - z_iso): for Hertz contacts near
+    jamming each would be 1/3, k ~ p^(1/3), giving 2/3); Gamma_SJ (kappa_m = 0): first
+    strain where z_nr reaches z_iso - 0.1; U_na2 peak and the z_nr there; median
+    G / (kappa_m U_na^2 / 2) below z_iso; median G / G(kappa_m = 0) at the same tau above
+    z_iso (per sample, then mean +- SE).
     """
     by_k: dict = {}
     runs = [r for p in ([paths] if isinstance(paths, str) else paths) for r in io.iter_runs(p)]
@@ -93,7 +95,7 @@ def summarise(paths, dim, a_grid=None):
         flow_sec, flow_drop = [], []  # the same window: median secant / G, fraction of drops
         to_bare = []  # G(kappa_m) / G(kappa_m = 0) at the same tau, above z_iso
         unconv_paper = 0
-        xs, ys, ss, ts, gs = [], [], [], [], []
+        xs, ys, ss, ts, gs, zs = [], [], [], [], [], []
         for seed, c in by_k[k]:
             tau, G = analysis.normalise(c["tau"]), analysis.normalise(c["G"])
             z, una = c["z_nr"], c["U_na2"]
@@ -152,6 +154,7 @@ def summarise(paths, dim, a_grid=None):
             ss.append(np.abs(c["strain"])[conv])
             ts.append(tau[conv])
             gs.append(G[conv])
+            zs.append(z[conv])
         ens = None
         spans = sorted((x.min(), x.max()) for x in xs if x.size >= 2 and x.min() > 0)
         if len(spans) >= 2:  # grid where >= 2 samples overlap, 20 points per decade (a
@@ -166,25 +169,39 @@ def summarise(paths, dim, a_grid=None):
                                      ens.mean[np.isfinite(ens.mean)]).alpha
                   if ens is not None and np.isfinite(ens.mean).sum() >= 4 else np.nan)
 
-        st_am, st_sem = np.nan, np.nan
+        st_am, st_sem, st_hi, st_hi_sem = np.nan, np.nan, np.nan, np.nan
         if len(ss) >= 2:  # the ensemble curve at fixed strain: (<tau>(Gamma), <G>(Gamma)),
-            # its standard error by bootstrap over the samples (a max over windows of an
-            # average curve has no closed-form error)
-            def strain_avg_alpha(members):
+            # its standard errors by bootstrap over the samples (a max over windows, or a
+            # fit, of an average curve has no closed-form error)
+            def strain_avg(members):
                 try:
                     sa = analysis.strain_average([m[0] for m in members],
                                                  {"tau": [m[1] for m in members],
-                                                  "G": [m[2] for m in members]},
+                                                  "G": [m[2] for m in members],
+                                                  "z_nr": [m[3] for m in members]},
                                                  n_grid=a_grid)
                 except ValueError:  # a resample whose members share no strain range
-                    return np.nan
+                    return None, None, None
                 good = (sa.mean["tau"] > 0) & (sa.mean["G"] > 0)
-                if good.sum() < 4:
-                    return np.nan
-                return analysis.alpha_max(sa.mean["tau"][good], sa.mean["G"][good]).alpha
+                return sa.mean["tau"][good], sa.mean["G"][good], sa.mean["z_nr"][good]
 
-            bs = analysis.bootstrap(strain_avg_alpha, list(zip(ss, ts, gs)), n_boot=200)
+            def strain_avg_alpha(members):
+                t, g, _ = strain_avg(members)
+                return np.nan if t is None or t.size < 4 else analysis.alpha_max(t, g).alpha
+
+            def strain_avg_high(members):  # as alpha_high, on the ensemble curve (mean z_nr)
+                t, g, zz = strain_avg(members)
+                if t is None or (zz >= 2 * dim).sum() < 3:
+                    return np.nan
+                t, g = t[zz >= 2 * dim], g[zz >= 2 * dim]
+                f = analysis.power_law_fit(t, g, t.max() / 10, t.max())
+                return f.slope if f.n >= 3 else np.nan
+
+            members = list(zip(ss, ts, gs, zs))
+            bs = analysis.bootstrap(strain_avg_alpha, members, n_boot=200)
             st_am, st_sem = bs.value, bs.sem
+            bs = analysis.bootstrap(strain_avg_high, members, n_boot=200)
+            st_hi, st_hi_sem = bs.value, bs.sem
 
         def ms(v):
             v = np.asarray(v, float)
@@ -200,6 +217,8 @@ def summarise(paths, dim, a_grid=None):
                          alpha_max_strain_avg=float(st_am),
                          alpha_max_strain_avg_sem=float(st_sem),
                          alpha_high=hi_mean, alpha_high_sem=hi_sem,
+                         alpha_high_strain_avg=float(st_hi),
+                         alpha_high_strain_avg_sem=float(st_hi_sem),
                          alpha_high_dz=ms(highs_dz)[0], alpha_high_dz_sem=ms(highs_dz)[1],
                          alpha_high_per_dz=ms(highs_per_dz)[0],
                          alpha_high_per_dz_sem=ms(highs_per_dz)[1],
@@ -224,18 +243,20 @@ def table(rows, tag, wall):
              "samples already jammed at Gamma = 0 (p > 0, z_nr >= 2d - 0.1).", "",
              "| kappa_m | samples | jammed@0 | alpha_max | alpha_max (mean G at common tau) | "
              "alpha_max (mean curve at common strain, bootstrap SE) | "
-             "alpha high-stress branch | its split: slope of z_nr - 2d / of G/(z_nr - 2d) "
+             "alpha high-stress branch | the same, mean curve at common strain (bootstrap SE) "
+             "| its split: slope of z_nr - 2d / of G/(z_nr - 2d) "
              "| that window: median secant dtau/dGamma / G, fraction of steps with a stress drop "
              "| Gamma_SJ | tau~ at z_iso | U_na2 peak | z_nr at peak "
              "| G~/(kappa U_na2/2) below z_iso | G/G(kappa_m=0) above z_iso, same tau "
              "| unconverged steps (package / paper criterion) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['kappa_m']:g} | {r['samples']} | {r['jammed_at_rest']} | "
             f"{f.format(r['alpha_max'], r['alpha_sem'])} | {r['alpha_max_ensemble']:.2f} | "
             f"{f.format(r.get('alpha_max_strain_avg', np.nan), r.get('alpha_max_strain_avg_sem', np.nan))} | "
             f"{f.format(r['alpha_high'], r['alpha_high_sem'])} | "
+            f"{f.format(r.get('alpha_high_strain_avg', np.nan), r.get('alpha_high_strain_avg_sem', np.nan))} | "
             f"{f.format(r.get('alpha_high_dz', np.nan), r.get('alpha_high_dz_sem', np.nan))} / "
             f"{f.format(r.get('alpha_high_per_dz', np.nan), r.get('alpha_high_per_dz_sem', np.nan))} | "
             + f.format(r.get('flow_secant_over_G', np.nan), r.get('flow_secant_over_G_sem', np.nan))
