@@ -55,8 +55,11 @@ def _styles(keys, colour_values=None, linestyles=None, name="kappa_m"):
     vals = {k: (colour_values or {}).get(k, k) for k in keys}
     num = [float(v) for v in vals.values() if _is_num(v)]
     pos = [v for v in num if v > 0]
-    # log scale (zero drawn black) for keys spanning decades, like kappa_m; else linear
-    use_log = bool(pos) and min(num) >= 0 and max(pos) >= 20 * min(pos)
+    # log scale (zero drawn black) for keys spanning a decade or more, like kappa_m; else
+    # linear. Beside a black zero the positive keys start at viridis(0.3): its dark end
+    # is not told apart from black.
+    use_log = bool(pos) and min(num) >= 0 and max(pos) >= 10 * min(pos)
+    c0 = 0.3 if use_log and 0.0 in num else 0.0
     out = {}
     for i, k in enumerate(keys):
         v = vals[k]
@@ -68,7 +71,7 @@ def _styles(keys, colour_values=None, linestyles=None, name="kappa_m"):
                 t = None
             else:
                 t = (v - min(num)) / (max(num) - min(num))
-            color = "k" if t is None else colormaps["viridis"](0.9 * t)
+            color = "k" if t is None else colormaps["viridis"](c0 + (0.9 - c0) * t)
         else:
             color = colormaps["tab10"](i % 10)
         label = f"{name} = {k:.3g}" if _is_num(k) else str(k)

@@ -211,6 +211,15 @@ def test_plot_results_file_mixed_directions(tmp_path):
         plots.plot_results_file(empty, tmp_path / "e")
 
 
+def test_kappa_zero_is_black_and_apart_from_the_smallest_kappa():
+    st = plots._styles([0.0, 1e-7, 1e-6])
+    assert st[0.0]["color"] == "k"
+    c7, c6 = (np.asarray(st[k]["color"][:3]) for k in (1e-7, 1e-6))
+    assert np.linalg.norm(c7) > 0.5 and np.linalg.norm(c6 - c7) > 0.3  # not black-like
+    lin = plots._styles([0.0, 0.05, 0.1])  # a linear parameter: no black zero
+    assert lin[0.0]["color"] != "k"
+
+
 def test_synthetic_run_is_sane():
     r = run(1e-7, 0)
     am = an.alpha_max(r["tau"], r["G"])
