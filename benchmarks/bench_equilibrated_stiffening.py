@@ -118,12 +118,15 @@ def main():
     ap.add_argument("--dgamma-max", type=float, default=2e-3)
     ap.add_argument("--refine-depth", type=int, default=2)
     ap.add_argument("--refine-g-rtol", type=float, default=0.3)
+    ap.add_argument("--suffix", default="",
+                    help="appended to the run tag: a second set of result files (e.g. another "
+                         "schedule) beside the first")
     ap.add_argument("--summarise-only", action="store_true")
     ap.add_argument("--latest", action="store_true",
                     help="take bench_equilibrate's current chains, not the committed copies "
                          "(a new results file per seed: move the old one away first)")
     a = ap.parse_args()
-    tag = f"n{a.n}_phieq{a.phi_eq:g}_phi{a.phi:g}"
+    tag = f"n{a.n}_phieq{a.phi_eq:g}_phi{a.phi:g}" + (f"_{a.suffix}" if a.suffix else "")
     work = os.path.join(RESULTS, "work")
     os.makedirs(work, exist_ok=True)
     t0 = time.perf_counter()
