@@ -2,7 +2,8 @@
 
     python benchmarks/bench_equilibrated_stiffening.py [--n 256] [--seeds 0 1]
         [--phi-eq 0.86] [--phi 0.885] [--n-tau 10] [--kappa 0 1e-7 1e-6]
-        [--directions 1 -1] [--latest]
+        [--directions 1 -1] [--latest] [--milestone-states [--spacing S]] [--only TAGS]
+        [--refine-g-rtol R --refine-depth D --suffix NAME] [--summarise-only]
 
 The swap-MC chains of ``bench_equilibrate.py`` are taken as the hard-sphere liquid at
 phi_eq once their production covers ``--n-tau`` tau_alpha (late-half estimate); a chain
