@@ -67,7 +67,9 @@ def summarise(paths, dim, a_grid=None):
     alpha_max: largest exponent over half-decade windows of G~(tau~) (per sample; of the
     ensemble-mean G at common tau; and of the ensemble curve at fixed strain,
     (<tau~>(Gamma), <G~>(Gamma)) on the union of the recorded strains (or ``a_grid``
-    log-spaced ones), the paper's average over samples of one preparation);
+    log-spaced ones), the paper's average over samples of one preparation; and per sample
+    within one regime: over the points below z_iso only - the spring-carried stiffening
+    regime where the paper's 3/2 lies - and above z_iso only, the granular branch);
     alpha_high: fit over the last decade of stress among points with z_nr >= z_iso (the
     jammed, kappa_m-independent branch; per sample, and on the ensemble curve at fixed
     strain where its mean z_nr >= z_iso), split over the same window into the slopes of
@@ -96,6 +98,7 @@ def summarise(paths, dim, a_grid=None):
         to_bare = []  # G(kappa_m) / G(kappa_m = 0) at the same tau, above z_iso
         unconv_paper = 0
         xs, ys, ss, ts, gs, zs = [], [], [], [], [], []
+        alphas_side = {"below": [], "above": []}  # alpha_max of points below / above z_iso
         for seed, c in by_k[k]:
             tau, G = analysis.normalise(c["tau"]), analysis.normalise(c["G"])
             z, una = c["z_nr"], c["U_na2"]
@@ -113,6 +116,11 @@ def summarise(paths, dim, a_grid=None):
             am = analysis.alpha_max(tau[ok], G[ok])
             if np.isfinite(am.alpha):
                 alphas.append(am.alpha)
+            for side, sel in (("below", ok & (z < 2 * dim)), ("above", ok & (z >= 2 * dim))):
+                if sel.sum() >= 4:  # the same maximum, within one regime only
+                    a_side = analysis.alpha_max(tau[sel], G[sel]).alpha
+                    if np.isfinite(a_side):
+                        alphas_side[side].append(a_side)
             jam = ok & (z >= 2 * dim)
             if jam.sum() >= 3:
                 top = tau[jam].max()
@@ -214,6 +222,13 @@ def summarise(paths, dim, a_grid=None):
         rows.append(dict(kappa_m=k, samples=len(by_k[k]), jammed_at_rest=len(jammed0),
                          alpha_max=am_mean, alpha_sem=am_sem, alphas=alphas,
                          alpha_max_ensemble=float(ens_am),
+                         alpha_max_below_iso=ms(alphas_side["below"])[0],
+                         alpha_max_below_iso_sem=ms(alphas_side["below"])[1],
+                         alpha_max_below_iso_n=len(alphas_side["below"]),
+                         alphas_below_iso=alphas_side["below"],
+                         alpha_max_above_iso=ms(alphas_side["above"])[0],
+                         alpha_max_above_iso_sem=ms(alphas_side["above"])[1],
+                         alphas_above_iso=alphas_side["above"],
                          alpha_max_strain_avg=float(st_am),
                          alpha_max_strain_avg_sem=float(st_sem),
                          alpha_high=hi_mean, alpha_high_sem=hi_sem,
@@ -238,28 +253,36 @@ def summarise(paths, dim, a_grid=None):
 
 def table(rows, tag, wall):
     f = "{:.2f} +- {:.2f}"
+
+    def pm(r, name):  # "value +- SE" of a row entry and its ``_sem``
+        return f.format(r.get(name, np.nan), r.get(name + "_sem", np.nan))
+
     lines = [f"# Stiffening at reduced size ({tag}), wall {wall:.0f} s", "",
              "Per kappa_m over samples (mean +- standard error). jammed@0 = kappa_m = 0 "
              "samples already jammed at Gamma = 0 (p > 0, z_nr >= 2d - 0.1).", "",
              "| kappa_m | samples | jammed@0 | alpha_max | alpha_max (mean G at common tau) | "
              "alpha_max (mean curve at common strain, bootstrap SE) | "
+             "alpha_max below z_iso (curves) / above z_iso | "
              "alpha high-stress branch | the same, mean curve at common strain (bootstrap SE) "
              "| its split: slope of z_nr - 2d / of G/(z_nr - 2d) "
              "| that window: median secant dtau/dGamma / G, fraction of steps with a stress drop "
              "| Gamma_SJ | tau~ at z_iso | U_na2 peak | z_nr at peak "
              "| G~/(kappa U_na2/2) below z_iso | G/G(kappa_m=0) above z_iso, same tau "
              "| unconverged steps (package / paper criterion) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['kappa_m']:g} | {r['samples']} | {r['jammed_at_rest']} | "
             f"{f.format(r['alpha_max'], r['alpha_sem'])} | {r['alpha_max_ensemble']:.2f} | "
-            f"{f.format(r.get('alpha_max_strain_avg', np.nan), r.get('alpha_max_strain_avg_sem', np.nan))} | "
+            f"{pm(r, 'alpha_max_strain_avg')} | "
+            f"{pm(r, 'alpha_max_below_iso')}"
+            f" ({r.get('alpha_max_below_iso_n', 0)}) / "
+            f"{pm(r, 'alpha_max_above_iso')} | "
             f"{f.format(r['alpha_high'], r['alpha_high_sem'])} | "
-            f"{f.format(r.get('alpha_high_strain_avg', np.nan), r.get('alpha_high_strain_avg_sem', np.nan))} | "
-            f"{f.format(r.get('alpha_high_dz', np.nan), r.get('alpha_high_dz_sem', np.nan))} / "
-            f"{f.format(r.get('alpha_high_per_dz', np.nan), r.get('alpha_high_per_dz_sem', np.nan))} | "
-            + f.format(r.get('flow_secant_over_G', np.nan), r.get('flow_secant_over_G_sem', np.nan))
+            f"{pm(r, 'alpha_high_strain_avg')} | "
+            f"{pm(r, 'alpha_high_dz')} / "
+            f"{pm(r, 'alpha_high_per_dz')} | "
+            + pm(r, 'flow_secant_over_G')
             + f", {r.get('flow_drop_fraction', np.nan):.2f} | "
             + (f"{r['gamma_sj']:.4f} +- {r['gamma_sj_sem']:.4f}" if r['kappa_m'] == 0 else "-")
             + f" | {r['tau_iso']:.2e} | {r['U_na2_peak']:.3g} | "
