@@ -99,6 +99,7 @@ def summarise(paths, dim, a_grid=None):
         unconv_paper = 0
         xs, ys, ss, ts, gs, zs = [], [], [], [], [], []
         alphas_side = {"below": [], "above": []}  # alpha_max of points below / above z_iso
+        n_max_above = 0  # curves whose whole-curve alpha_max window lies above z_iso
         for seed, c in by_k[k]:
             tau, G = analysis.normalise(c["tau"]), analysis.normalise(c["G"])
             z, una = c["z_nr"], c["U_na2"]
@@ -114,8 +115,10 @@ def summarise(paths, dim, a_grid=None):
                 conv = conv | paper_ok
             ok = (tau > 0) & (G > 0) & conv
             am = analysis.alpha_max(tau[ok], G[ok])
+            t_iso.append(analysis.crossing_stress(tau, z, 2 * dim))
             if np.isfinite(am.alpha):
                 alphas.append(am.alpha)
+                n_max_above += bool(am.tau_lo >= t_iso[-1])  # its window past z_iso
             for side, sel in (("below", ok & (z < 2 * dim)), ("above", ok & (z >= 2 * dim))):
                 if sel.sum() >= 4:  # the same maximum, within one regime only
                     a_side = analysis.alpha_max(tau[sel], G[sel]).alpha
@@ -144,7 +147,6 @@ def summarise(paths, dim, a_grid=None):
                     sec = np.diff(tau[win]) / np.diff(np.abs(c["strain"])[win])
                     flow_sec.append(float(np.median(sec / (0.5 * (G[i0] + G[i1])))))
                     flow_drop.append(float(np.mean(np.diff(tau[win]) < 0)))
-            t_iso.append(analysis.crossing_stress(tau, z, 2 * dim))
             i = int(np.nanargmax(np.where(conv, una, -np.inf)))
             peaks.append(float(una[i]))
             z_peak.append(float(z[i]))
@@ -222,6 +224,7 @@ def summarise(paths, dim, a_grid=None):
         rows.append(dict(kappa_m=k, samples=len(by_k[k]), jammed_at_rest=len(jammed0),
                          alpha_max=am_mean, alpha_sem=am_sem, alphas=alphas,
                          alpha_max_ensemble=float(ens_am),
+                         alpha_max_window_above_iso=n_max_above,
                          alpha_max_below_iso=ms(alphas_side["below"])[0],
                          alpha_max_below_iso_sem=ms(alphas_side["below"])[1],
                          alpha_max_below_iso_n=len(alphas_side["below"]),
@@ -260,7 +263,8 @@ def table(rows, tag, wall):
     lines = [f"# Stiffening at reduced size ({tag}), wall {wall:.0f} s", "",
              "Per kappa_m over samples (mean +- standard error). jammed@0 = kappa_m = 0 "
              "samples already jammed at Gamma = 0 (p > 0, z_nr >= 2d - 0.1).", "",
-             "| kappa_m | samples | jammed@0 | alpha_max | alpha_max (mean G at common tau) | "
+             "| kappa_m | samples | jammed@0 | alpha_max (curves with its window above z_iso) "
+             "| alpha_max (mean G at common tau) | "
              "alpha_max (mean curve at common strain, bootstrap SE) | "
              "alpha_max below z_iso (curves) / above z_iso | "
              "alpha high-stress branch | the same, mean curve at common strain (bootstrap SE) "
@@ -273,7 +277,8 @@ def table(rows, tag, wall):
     for r in rows:
         lines.append(
             f"| {r['kappa_m']:g} | {r['samples']} | {r['jammed_at_rest']} | "
-            f"{f.format(r['alpha_max'], r['alpha_sem'])} | {r['alpha_max_ensemble']:.2f} | "
+            f"{f.format(r['alpha_max'], r['alpha_sem'])} "
+            f"({r.get('alpha_max_window_above_iso', '-')}) | {r['alpha_max_ensemble']:.2f} | "
             f"{pm(r, 'alpha_max_strain_avg')} | "
             f"{pm(r, 'alpha_max_below_iso')}"
             f" ({r.get('alpha_max_below_iso_n', 0)}) / "

@@ -316,11 +316,11 @@ def plot_results_file(path, out_dir, ignore=_PER_RUN):
     process): their runs are pooled before grouping, so the samples of one parameter
     point average across files.
     """
-    paths = [path] if isinstance(path, (str, os.PathLike)) else list(path)
-    if not paths:
+    files = [path] if isinstance(path, (str, os.PathLike)) else list(path)
+    if not files:
         raise ValueError("plot_results_file: no result files given")
     runs = []
-    for p in paths:
+    for p in files:
         got = read_runs(p)
         if not got:
             raise ValueError(f"{p}: no run groups with datasets {', '.join(_REQUIRED)}")

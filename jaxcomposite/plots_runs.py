@@ -74,9 +74,9 @@ def group_runs(runs, ignore=_PER_RUN):
 
     Runs are grouped by all attributes except ``ignore`` and ``version*`` ones
     (per-sample, diagnostic and provenance attributes: seed, n_unconverged, host,
-    written_utc, ...), so that the samples of one parameter point are averaged. If only kappa_m varies, families are
-    keyed by kappa_m; else by a label of the varying attributes, coloured by kappa_m,
-    L runs (direction -1) dashed.
+    written_utc, ...), so that the samples of one parameter point are averaged. If only
+    kappa_m varies, families are keyed by kappa_m; else by a label of the varying
+    attributes, coloured by kappa_m, L runs (direction -1) dashed.
 
     Returns:
         (curves, colour_values, linestyles, dim) ready for e.g. :func:`plot_stiffening`.
