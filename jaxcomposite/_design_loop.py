@@ -55,6 +55,11 @@ def proto_of(spec: dict) -> ds.Protocol:
                        tuple(Q["strains"]), tuple(Q["directions"]), Q["phi_step"])
 
 
+def params_of(spec: dict) -> RelaxParams:
+    """The minimiser tolerances of a validated design spec (its ``relax`` table)."""
+    return RelaxParams(atol=spec["relax"]["atol"], rtol=spec["relax"]["rtol"])
+
+
 def _to_z(v, x, spec):
     return math.log(x) if v in spec["design"]["log"] else x
 
@@ -74,7 +79,7 @@ def design_loop(spec: dict, packs=None, log=None, progress: bool = False):
     packs = make_packs(spec) if packs is None else packs
     proto = proto_of(spec)
     objective = spec["objective"]
-    p = RelaxParams(atol=spec["relax"]["atol"], rtol=spec["relax"]["rtol"])
+    p = params_of(spec)
     D = spec["design"]
     vs = D["vars"]
     theta = dict(spec["params"])
@@ -123,7 +128,7 @@ def resimulate(theta: dict, spec: dict, packs):
     from .prepare.cure import cure
 
     proto = proto_of(spec)
-    p = RelaxParams(atol=spec["relax"]["atol"], rtol=spec["relax"]["rtol"])
+    p = params_of(spec)
     ctx = pr.Context(params=p, method="dense")
     S = packs.positions.shape[0]
     taus, Gs = [], []
@@ -173,9 +178,7 @@ def run_design(spec: dict, progress: bool = False) -> dict:
     res = design_loop(spec, packs, log, progress)
     logf.close()
     re = resimulate(res["theta"], spec, packs)
-    curves, events, _ = ds.simulate(res["theta"], packs, proto_of(spec),
-                               RelaxParams(atol=spec["relax"]["atol"],
-                                           rtol=spec["relax"]["rtol"]))
+    curves, events, _ = ds.simulate(res["theta"], packs, proto_of(spec), params_of(spec))
     obs_pred = np.asarray(obj_.ensemble_observable(spec["objective"], jnp.asarray(curves["tau"]),
                                                    jnp.asarray(curves["G"]))).tolist()
     obs_re = np.asarray(obj_.ensemble_observable(spec["objective"], jnp.asarray(re["tau"]),

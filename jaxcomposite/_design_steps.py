@@ -113,16 +113,28 @@ def diagnose(st: State, pairs, eig: str):
     return keys, margin, lam / scale, res / scale
 
 
+def _maybe_observables(obs, st: State, pairs, method):
+    """(tau, G, p) where the traced flag ``obs`` is set, else zeros.
+
+    ``obs`` is a traced bool that is not batched, so ``lax.cond`` stays a branch under vmap:
+    steps with and without observables share one compiled program (it was two, ~30 s of
+    XLA compile each at N = 64 in 3D) and only a measuring step pays for the solve.
+    """
+    return jax.lax.cond(obs, lambda: observables(st, pairs, method), lambda: jnp.zeros((3,)))
+
+
 def _fwd_one(st, nl, F, p, eig, obs, method):
     s1, nl1, info = relax_core(deform(st, F), nl, p)
     pairs = nl1.pairs if nl1 is not None else nb.all_pairs(st.positions.shape[0])
-    o = observables(s1, pairs, method) if obs else jnp.zeros((3,))
+    o = _maybe_observables(obs, s1, pairs, method)
     return s1.positions, nl1, info.converged, info.overflow, diagnose(s1, pairs, eig), o
 
 
-@partial(jax.jit, static_argnames=("p", "eig", "obs", "method"))
+@partial(jax.jit, static_argnames=("p", "eig", "method"))
 def fwd_all(st, F, p, eig, obs, method):
-    """Batched step over all pairs: (R, converged, diag, obs), leading sample axis."""
+    """Batched step over all pairs: (R, converged, diag, obs), leading sample axis.
+
+    ``obs``: bool (traced), whether to measure (tau, G, p); zeros otherwise."""
     def one(s):
         R, _, conv, _, diag, o = _fwd_one(s, None, F, p, eig, obs, method)
         return R, conv, diag, o
@@ -130,7 +142,7 @@ def fwd_all(st, F, p, eig, obs, method):
     return jax.vmap(one)(st)
 
 
-_fwd_nl = jax.jit(_fwd_one, static_argnames=("p", "eig", "obs", "method"))
+_fwd_nl = jax.jit(_fwd_one, static_argnames=("p", "eig", "method"))
 
 
 def fwd_nl(st: State, nl, F, p, eig, obs, method, max_regrow: int = 8):
@@ -149,19 +161,19 @@ def allocate(st: State, skin: float = 0.3):
     return nb.allocate(st.positions, st.cell, st.diameters, skin=skin)
 
 
-@partial(jax.jit, static_argnames=("cfg", "obs", "method"))
+@partial(jax.jit, static_argnames=("cfg", "method"))
 def bwd(fl, springs, F, R, pairs, ct_fl, ct_o, cfg, obs, method):
     """VJP of a step for a batch: cotangents of the previous floats, summed dF.
 
     ``pairs`` None: all pairs; else a batched :class:`~jaxcomposite.energy.Pairs`.
+    ``obs``: bool (traced), whether the step measured (tau, G, p).
     """
     def one(fl, sp, R, pr, ctf, cto):
         pr = nb.all_pairs(R.shape[0]) if pr is None else pr
 
         def f(fl, F):
             st = im.at_minimum(deform(st_of(fl, sp), F), pr, R, cfg)
-            o = observables(st, pr, method) if obs else jnp.zeros((3,))
-            return fl_of(st), o
+            return fl_of(st), _maybe_observables(obs, st, pr, method)
 
         return jax.vjp(f, fl, F)[1]((ctf, cto))
 
@@ -171,8 +183,8 @@ def bwd(fl, springs, F, R, pairs, ct_fl, ct_o, cfg, obs, method):
 
 def cure_fl(fl, springs, mask, kappa, w):
     st = st_of(fl, springs)
-    l = jnp.linalg.norm(pair_vectors(st, nb.Pairs(springs, mask)), axis=-1)
-    return {**fl, "rest_lengths": jnp.where(mask, l, 1.0), "kappa_m": kappa,
+    length = jnp.linalg.norm(pair_vectors(st, nb.Pairs(springs, mask)), axis=-1)
+    return {**fl, "rest_lengths": jnp.where(mask, length, 1.0), "kappa_m": kappa,
             "spring_weights": jnp.where(mask, w, 0.0)}
 
 

@@ -9,8 +9,13 @@ import pytest
 from conftest import TIGHT
 
 from jaxcomposite import _design_objectives as ob
+from jaxcomposite import _design_steps as st_
 from jaxcomposite import design as ds
 from jaxcomposite._design_loop import proto_of
+
+# The tests of this module compile the same protocol steps (pack2d, TIGHT): one xdist worker
+# runs them all (the suite runs with --dist loadgroup), so each step compiles once.
+pytestmark = pytest.mark.xdist_group("design")
 
 PROTO = ds.Protocol(n_eps=1, n_prep=2, cycles=1, n_quarter=1, n_post=1,
                     strains=(1e-3, 3e-3, 1e-2))
@@ -28,8 +33,11 @@ def test_protocol_gradient_matches_fd(fixture, request):
     packs = ds._stack([request.getfixturevalue(fixture)])
     theta = dict(THETA, phi=float(ds.packing_fraction(packs.diameters[0], packs.cell[0])))
     obj = {"kind": "G_at_strain", "index": -1, "target": 0.05}
+    n_fwd, n_bwd = st_.fwd_all._cache_size(), st_.bwd._cache_size()
     L, g, rep = ds.value_and_grad(theta, packs, PROTO, obj, TIGHT)
     assert np.isfinite(L)
+    # steps with and without observables (pre-cure / measuring) share one compiled program
+    assert st_.fwd_all._cache_size() - n_fwd <= 1 and st_.bwd._cache_size() - n_bwd <= 1
     gmax = max(abs(float(g[k])) for k in ob.PARAMS)
     # FD steps well inside the smooth segment: below 1% of the smallest |overlap| of any
     # active pair along the whole protocol (the distance to the next contact change)
@@ -81,6 +89,7 @@ def test_design_loop_and_resimulation(pack2d, tmp_path):
            "design": {"vars": ["gamma_prep", "kappa_m"], "lr": 0.1, "steps": 25,
                       "bounds": {"gamma_prep": [-0.05, 0.05], "kappa_m": [1e-3, 1e-1]}},
            "objective": {"kind": "G_at_strain", "index": -1, "target": 0.05},
+           "relax": {"atol": TIGHT.atol, "rtol": TIGHT.rtol},  # the other tests' programs
            "output": {"dir": str(tmp_path)}}
     packs = ds._stack([pack2d])
     # a reachable target: G at the last strain of the protocol at (gamma_prep, kappa_m) =
