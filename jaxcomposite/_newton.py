@@ -19,6 +19,25 @@ from . import linsolve
 from .energy import energy
 
 
+class Carry(NamedTuple):
+    """The minimiser's loop state between stages (one system; batched leaves under vmap).
+
+    ``F`` is the force at ``R`` and (``fs``, ``tol``) the force scale and tolerance of the
+    state the next stage starts from; each stage returns them for its final ``R``.
+    """
+
+    R: Any  # (N, d) positions
+    F: Any  # (N, d) force -dU/dR at R
+    nl: Any  # neighbour list or None
+    it: Any  # FIRE iterations so far
+    ev: Any  # force evaluations so far
+    ns: Any  # Newton steps so far
+    rb: Any  # neighbour-list rebuilds so far
+    switch: Any  # FIRE hands over to Newton at mean_F <= switch * fs
+    fs: Any
+    tol: Any
+
+
 class Kit(NamedTuple):
     """What a Newton stage needs from the minimiser (static Python values and closures)."""
 
@@ -32,21 +51,26 @@ class Kit(NamedTuple):
     overflow_: Callable
 
 
-def line_stage(k_: Kit, c):
+def line_stage(k_: Kit, c: Carry) -> Carry:
+    """Undamped Newton steps, each with a backtracking line search on the mean force.
+
+    Step d = H^+ F (capped so no particle moves more than ``newton_max_step`` <D>), tried
+    at s = 1, 1/2, ..., 1/32 until the energy does not rise (within 1e-12 |U|) and the mean
+    force falls. The stage ends when a step fails, at ``newton_max`` steps, or converged.
+    """
     state, n, p = k_.state, k_.n, k_.p
     force_fn, mean_max, maybe_update = k_.force_fn, k_.mean_max, k_.maybe_update
     pairs_, overflow_ = k_.pairs_, k_.overflow_
-    R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
+    tol = c.tol
 
     def cond(cc):
-        R, nl_, ns_local, ok, mf = cc
+        R, F, nl_, ns_local, ok, mf = cc
         return ok & (mf > tol) & (ns_local < p.newton_max) & ~overflow_(nl_)
 
     def body(cc):
-        R, nl_, k, ok, mf = cc
+        R, F, nl_, k, ok, mf = cc
         pr = pairs_(nl_)
         b = hs.bonds(state, pr, positions=R)
-        F = hs.bond_forces(b, n)
         act = jnp.trace(hs.diagonal_blocks(b, n), axis1=-2, axis2=-1) > 0
         delta, _ = linsolve.solve(b, F, act, method=p.solver, rtol=1e-12)
 
@@ -56,39 +80,36 @@ def line_stage(k_: Kit, c):
         u0 = energy(state, pr, positions=R)
         slack = 1e-12 * jnp.abs(u0) + 1e-300
 
-        def try_step(s):
-            Rn = R + s * delta
-            ok = energy(state, pr, positions=Rn) <= u0 + slack
-            mfn = mean_max(force_fn(Rn, pr))[0]
-            return Rn, jnp.where(ok, mfn, jnp.inf)
-
+        # one loop for the full step and its halvings: a single copy of the trial energy
+        # and force in the program (s = 1 on the first trip)
         def ls_cond(lc):
-            s, Rn, mfn, j = lc
+            s, Rn, Fn, mfn, j = lc
             return (mfn >= mf) & (j < 5)
 
         def ls_body(lc):
-            s, Rn, mfn, j = lc
+            s, _, _, _, j = lc
             s = 0.5 * s
-            Rn, mfn = try_step(s)
-            return s, Rn, mfn, j + 1
+            Rn = R + s * delta
+            ok = energy(state, pr, positions=Rn) <= u0 + slack
+            Fn = force_fn(Rn, pr)
+            return s, Rn, Fn, jnp.where(ok, mean_max(Fn)[0], jnp.inf), j + 1
 
-        Rn, mfn = try_step(1.0)
-        s, Rn, mfn, j = jax.lax.while_loop(ls_cond, ls_body, (1.0, Rn, mfn, 0))
+        lc0 = (jnp.asarray(2.0, R.dtype), R, F, jnp.asarray(jnp.inf, R.dtype), -1)
+        s, Rn, Fn, mfn, j = jax.lax.while_loop(ls_cond, ls_body, lc0)
         good = mfn < mf
         R = jnp.where(good, Rn, R)
+        F = jnp.where(good, Fn, F)
         nl2, _ = maybe_update(nl_, R, 0)
-        return R, nl2, k + 1, good, jnp.where(good, mfn, mf)
+        return R, F, nl2, k + 1, good, jnp.where(good, mfn, mf)
 
-    mf0, _ = mean_max(force_fn(R, pairs_(nl_)))
-    R, nl_, k, ok, mf = jax.lax.while_loop(cond, body, (R, nl_, 0, jnp.asarray(True), mf0))
-    ev = ev + 6 * k
+    cc = (c.R, c.F, c.nl, 0, jnp.asarray(True), mean_max(c.F)[0])
+    R, F, nl_, k, ok, mf = jax.lax.while_loop(cond, body, cc)
     # If Newton stalled, demand FIRE get 10x closer before trying again.
-    switch = jnp.where(ok | (mf <= tol), switch, switch * 0.1)
-    return R, fire, nl_, it, ev, ns + k, rb, switch, fs, tol
+    switch = jnp.where(ok | (mf <= tol), c.switch, c.switch * 0.1)
+    return c._replace(R=R, F=F, nl=nl_, ev=c.ev + 6 * k, ns=c.ns + k, switch=switch)
 
 
-
-def lm_stage(k_: Kit, c):
+def lm_stage(k_: Kit, c: Carry) -> Carry:
     """Damped Newton (Levenberg-Marquardt with a trust-region ratio test).
 
     Step d solves (H + lam) d = F on range(Q); lam is raised (x10 from 1e-8 <diag H>)
@@ -104,17 +125,17 @@ def lm_stage(k_: Kit, c):
     d = state.positions.shape[-1]
     force_fn, mean_max, maybe_update = k_.force_fn, k_.mean_max, k_.maybe_update
     pairs_, overflow_ = k_.pairs_, k_.overflow_
-    R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
+    tol = c.tol
 
     def cond(cc):
-        R, nl_, k, lam, nu, rad, mf, stall = cc
+        R, F_, nl_, k, lam, nu, rad, mf, stall = cc
         return (mf > tol) & (k < p.lm_max) & ~overflow_(nl_) & (stall < 30)
 
     def body(cc):
-        R, nl_, k, lam, nu, rad, mf, stall = cc
+        R, F_, nl_, k, lam, nu, rad, mf, stall = cc
         pr = pairs_(nl_)
         b = hs.bonds(state, pr, positions=R)
-        F = hs.bond_forces(b, n)
+        F = F_  # the force at R (carried)
         diag = jnp.trace(hs.diagonal_blocks(b, n), axis1=-2, axis2=-1)
         act = diag > 0
         solve = linsolve.shifted_solver(b, act, p.solver)
@@ -141,7 +162,8 @@ def lm_stage(k_: Kit, c):
         u0 = energy(state, pr, positions=R)
         Rn = R + u
         un = energy(state, pr, positions=Rn)
-        mfn = mean_max(force_fn(Rn, pr))[0]
+        Fn = force_fn(Rn, pr)
+        mfn = mean_max(Fn)[0]
         roundoff = 1e-12 * jnp.abs(u0) + 1e-300
         rho = (u0 - un) / jnp.maximum(pred, 1e-300)
         resolved = pred > roundoff
@@ -157,17 +179,16 @@ def lm_stage(k_: Kit, c):
                         jnp.where(good & capped & (rho > 0.75), 2.0 * rad, rad))
         rad = jnp.clip(rad, 1e-6 * p.lm_radius, p.lm_radius)
         R = jnp.where(good, Rn, R)
+        F_ = jnp.where(good, Fn, F_)
         nl2, _ = maybe_update(nl_, R, 0)
         stall = jnp.where(good, 0, stall + 1)
-        return R, nl2, k + 1, lam_new, nu, rad, jnp.where(good, mfn, mf), stall
+        return R, F_, nl2, k + 1, lam_new, nu, rad, jnp.where(good, mfn, mf), stall
 
-    mf0, _ = mean_max(force_fn(R, pairs_(nl_)))
     f64 = jnp.float64
-    cc = (R, nl_, 0, jnp.zeros((), f64), jnp.asarray(2.0, f64),
-          jnp.asarray(p.lm_radius, f64), mf0, 0)
-    R, nl_, k, lam, nu, rad, mf, stall = jax.lax.while_loop(cond, body, cc)
-    ev = ev + 6 * k
+    cc = (c.R, c.F, c.nl, 0, jnp.zeros((), f64), jnp.asarray(2.0, f64),
+          jnp.asarray(p.lm_radius, f64), mean_max(c.F)[0], 0)
+    R, F, nl_, k, lam, nu, rad, mf, stall = jax.lax.while_loop(cond, body, cc)
     # An unconverged stage sends FIRE 10x closer before the next one (terminates).
-    switch = jnp.where(mf <= tol, switch, switch * 0.1)
-    return R, fire, nl_, it, ev, ns + k, rb, switch, fs, tol
+    switch = jnp.where(mf <= tol, c.switch, c.switch * 0.1)
+    return c._replace(R=R, F=F, nl=nl_, ev=c.ev + 6 * k, ns=c.ns + k, switch=switch)
 

@@ -7,9 +7,9 @@ force scale f_s = mean |g_b| over the bonds that carry force (contacts and sprin
 
 plus two floors: never below the float64 round-off of the forces (:func:`tolerance`), and
 an essentially zero-energy state (U/N <= ``u_floor``: 1e-20 for particles only, 1e-30
-with springs) counts as relaxed. ``atol`` is the paper's absolute 5e-13 (Methods); the relative part takes over when the
-forces themselves are tiny (kappa_m = 1e-7 networks at small strain carry spring forces
-~1e-11, which an absolute 5e-13 does not resolve). ``max_force`` is reported too.
+with springs) counts as relaxed. ``atol`` is the paper's absolute 5e-13 (Methods); the
+relative part takes over when the forces themselves are tiny (kappa_m = 1e-7 networks at
+small strain carry spring forces ~1e-11, which an absolute 5e-13 does not resolve). ``max_force`` is reported too.
 
 Algorithm (each stage a ``lax.while_loop``, so it jits and vmaps):
 
@@ -154,14 +154,6 @@ def _relax_core(state: State, nl, p: RelaxParams, batch_axis: str | None = None)
         force_fn, lambda R, dR, **kw: R + dR, dt_start=p.dt_start, dt_max=p.dt_max
     )
 
-    def fresh_fire(R, pairs):
-        F = force_fn(R, pairs)
-        f64 = jnp.float64
-        return minimize.FireDescentState(
-            R, jnp.zeros_like(R), F, jnp.ones((), f64), jnp.asarray(p.dt_start, f64),
-            jnp.asarray(0.1, f64), jnp.zeros((), jnp.int32)
-        )
-
     def mean_max(F):
         m = jnp.linalg.norm(F, axis=-1)
         return jnp.mean(m), jnp.max(m)
@@ -212,8 +204,11 @@ def _relax_core(state: State, nl, p: RelaxParams, batch_axis: str | None = None)
     nl, rb0 = maybe_update(nl, R0, jnp.asarray(0))
     fs0, tol0 = scale_tol(R0, nl)
 
-    # carry: R, fire, nl, it, evals, newton_steps, rebuilds, switch, fs, tol, done
-    def fire_stage(c):
+    # One force evaluation and one force scale per program site: the carry holds F = F(R)
+    # and the (f_s, tolerance) of the state each stage starts from, so neither the loop
+    # condition nor the next stage recomputes them (XLA compile time grows with the
+    # number of such sites; every copy of the pair loop is compiled separately).
+    def fire_stage(c: _newton.Carry) -> _newton.Carry:
         """FIRE on forces normalised by their current mean, c_n, with mass 1/c_n.
 
         F' = F/c_n and m' = 1/c_n give F'/m' = F: the trajectory is FIRE's, but the
@@ -226,8 +221,7 @@ def _relax_core(state: State, nl, p: RelaxParams, batch_axis: str | None = None)
         every member advances by one iteration per trip (nested loops, one per renewal,
         made members wait for each other's renewals).
         """
-        R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
-        target = jnp.maximum(tol, switch * fs) if p.newton else tol
+        target = jnp.maximum(c.tol, c.switch * c.fs) if p.newton else c.tol
 
         def renew(cc):
             fire, nl_, it, rb, cn, stop, live = cc
@@ -254,43 +248,46 @@ def _relax_core(state: State, nl, p: RelaxParams, batch_axis: str | None = None)
             # a renewal that found a zero-energy state takes no step (the loop then ends)
             return _where(live, (fire2, nl2, it + 1, rb2, cn, stop, live), cc)
 
-        fire = fresh_fire(R, pairs_(nl_))
-        one = jnp.ones((), jnp.float64)
-        cc = (fire, nl_, it, rb, one, jnp.asarray(jnp.inf), jnp.asarray(True))
+        # fresh FIRE state at R with the carried F(R): zero momentum, dt_start, alpha 0.1
+        f64 = jnp.float64
+        one = jnp.ones((), f64)
+        fire = minimize.FireDescentState(
+            c.R, jnp.zeros_like(c.R), c.F, one, jnp.asarray(p.dt_start, f64),
+            jnp.asarray(0.1, f64), jnp.zeros((), jnp.int32))
+        cc = (fire, c.nl, c.it, c.rb, one, jnp.asarray(jnp.inf), jnp.asarray(True))
         fire, nl_, it2, rb, cn, _, _ = jax.lax.while_loop(cond, body, cc)
-        ev = ev + (it2 - it) + 1
+        # jax-md's step stores the force at the new position: F(R) = c_n F'
         # The tolerance follows the force scale, which falls as a packing near jamming
         # unloads: judged by the stage's starting f_s, FIRE-only runs stopped above their own
         # final tolerance and were reported unconverged (2D N = 64, phi 0.84-0.85).
         fs, tol = scale_tol(fire.position, nl_)
-        return fire.position, fire, nl_, it2, ev, ns, rb, switch, fs, tol
+        return c._replace(R=fire.position, F=fire.force * cn, nl=nl_, it=it2,
+                          ev=c.ev + (it2 - c.it), rb=rb, fs=fs, tol=tol)
 
     kit = _newton.Kit(state, n, p, force_fn, mean_max, maybe_update, pairs_, overflow_)
     newton_stage = _newton.lm_stage if p.newton_method == "lm" else _newton.line_stage
 
     def outer_cond(c):
-        R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
-        mf, _ = mean_max(force_fn(R, pairs_(nl_)))
-        return (mf > tol) & (it < p.max_iter) & ~overflow_(nl_) & (switch > 1e-30)
+        mf, _ = mean_max(c.F)
+        return (mf > c.tol) & (c.it < p.max_iter) & ~overflow_(c.nl) & (c.switch > 1e-30)
 
     def outer_body(c):
-        if p.newton:  # Newton first: from a relaxed state + small affine step it suffices
+        # Newton first (from a relaxed state + a small affine step it suffices), judged by
+        # the tolerance of the state it starts from; the FIRE stage ends with the tolerance
+        # of its own final state, which outer_cond then judges.
+        if p.newton:
             c = newton_stage(kit, c)
-            R, fire, nl_, it, ev, ns, rb, switch, fs, tol = c
-            fs, tol = scale_tol(R, nl_)
-            c = (R, fire, nl_, it, ev, ns, rb, switch, fs, tol)
-        return jax.lax.cond(overflow_(c[2]), lambda c: c, fire_stage, c)
+        return jax.lax.cond(overflow_(c.nl), lambda c: c, fire_stage, c)
 
-    fire0 = fresh_fire(R0, pairs_(nl))
-    c0 = (R0, fire0, nl, jnp.asarray(0), jnp.asarray(0), jnp.asarray(0), rb0,
-          jnp.asarray(p.newton_rtol, jnp.float64), fs0, tol0)
-    R, fire, nl, it, ev, ns, rb, switch, fs, tol = jax.lax.while_loop(outer_cond, outer_body, c0)
-    F = force_fn(R, pairs_(nl))
-    mf, xf = mean_max(F)
-    fs, tol = scale_tol(R, nl)
+    zero = jnp.asarray(0)
+    c0 = _newton.Carry(R0, force_fn(R0, pairs_(nl)), nl, zero, jnp.asarray(1), zero, rb0,
+                       jnp.asarray(p.newton_rtol, jnp.float64), fs0, tol0)
+    c = jax.lax.while_loop(outer_cond, outer_body, c0)
+    mf, xf = mean_max(c.F)
+    fs, tol = c.fs, c.tol
     tol_rep = jnp.where(jnp.isinf(tol), jnp.minimum(p.atol, p.rtol * fs), tol)  # report
-    info = RelaxInfo(it, ev, ns, mf, xf, fs, tol_rep, mf <= tol, rb, overflow_(nl))
-    return state._replace(positions=R), nl, info
+    info = RelaxInfo(c.it, c.ev, c.ns, mf, xf, fs, tol_rep, mf <= tol, c.rb, overflow_(c.nl))
+    return state._replace(positions=c.R), c.nl, info
 
 
 relax_core = jax.jit(_relax_core, static_argnames=("p", "batch_axis"))
