@@ -9,7 +9,8 @@ plus two floors: never below the float64 round-off of the forces (:func:`toleran
 an essentially zero-energy state (U/N <= ``u_floor``: 1e-20 for particles only, 1e-30
 with springs) counts as relaxed. ``atol`` is the paper's absolute 5e-13 (Methods); the
 relative part takes over when the forces themselves are tiny (kappa_m = 1e-7 networks at
-small strain carry spring forces ~1e-11, which an absolute 5e-13 does not resolve). ``max_force`` is reported too.
+small strain carry spring forces ~1e-11, which an absolute 5e-13 does not resolve).
+``max_force`` is reported too.
 
 Algorithm (each stage a ``lax.while_loop``, so it jits and vmaps):
 

@@ -1,9 +1,14 @@
 """Hard conditioned case for linear response (issue 2): a kappa_m = 1e-7 network near z_iso
 whose Hessian has condition number > 1e6 on its non-zero-mode subspace.
 
-Construction (2 s after compilation, so no cached fixture is needed): N = 64 disks at
-phi = 0.85, just above the jamming density of this size distribution (z_nr = 4.29 against
-z_iso = 4 - 2/63), relaxed, then cured with kappa_m = 1e-7 springs at rest. The contact
+Construction: N = 64 disks at phi = 0.85, just above the jamming density of this size
+distribution (z_nr = 4.29 against z_iso = 4 - 2/63), relaxed, then cured with
+kappa_m = 1e-7 springs at rest. The relaxed positions are stored in
+``tests/data/hard2d_n64_phi0.85_seed1.npz`` (``random_state(64, 2, 0.85, seed=1)``
+relaxed with TIGHT at commit fcdace3, mean force 1.1e-16): which minimum FIRE + Newton
+reach from a random start is chaotic in round-off, and a change of summation order in the
+minimiser led to another minimum of this packing with cond 1.8e5, one particle leaving its
+last contact. The fixture re-relaxes the stored state (a no-op) and checks it converged. The contact
 network is close to isostatic, so its softest modes are held mainly by the matrix
 springs: lambda_min ~ kappa_m while contacts give lambda_max ~ 1, cond ~ 5e6. The
 non-affine field is large (U_na^2 ~ 10): an inaccurate solve or a zero mode leaking into
@@ -14,6 +19,8 @@ dtau/dGamma with re-relaxation (Richardson extrapolation) to <= 1e-6; the condit
 is computed independently (numpy eigenvalues of ``jax.hessian`` of the total energy).
 """
 
+import pathlib
+
 import jax
 import numpy as np
 import pytest
@@ -23,10 +30,14 @@ from jaxcomposite import cell as cl
 from jaxcomposite import energy as en
 
 
+DATA = pathlib.Path(__file__).parent / "data" / "hard2d_n64_phi0.85_seed1.npz"
+
+
 @pytest.fixture(scope="module")
 def hard2d():
-    s = cured(relaxed(random_state(64, 2, 0.85, seed=1)), 1e-7)
-    return s
+    st = random_state(64, 2, 0.85, seed=1)  # diameters and box
+    st = st._replace(positions=jax.numpy.asarray(np.load(DATA)["positions"]))
+    return cured(relaxed(st), 1e-7)
 
 
 def _cond_nonzero(s):
