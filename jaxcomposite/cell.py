@@ -17,6 +17,7 @@ unchanged, and minimum images stay exact (see :func:`min_height`).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -94,18 +95,32 @@ def reduce_cell(cell: Array, sweeps: int = 4) -> Array:
     integer unimodular change of basis, so the lattice is unchanged. For a simple-shear
     tilt this is the Lees-Edwards remap Gamma -> Gamma - round(Gamma * L_last / L_x) L_x /
     L_last. Jittable; a fixed number of passes.
+
+    Returns ``cell @ U`` with U the accumulated integer matrix (:func:`reduction_matrix`,
+    found with the gradient stopped: its entries are piecewise constant in ``cell``), so
+    derivatives with respect to ``cell`` are those of one matmul. Every displacement
+    function reduces its cell, and tracing the ``sweeps d (d - 1)`` unrolled updates under
+    vmap and up to third-order autodiff took ~14 s of a 3D design step's trace.
     """
+    return cell @ reduction_matrix(jax.lax.stop_gradient(cell), sweeps)
+
+
+def reduction_matrix(cell: Array, sweeps: int = 4) -> Array:
+    """The integer (unimodular) U of :func:`reduce_cell`, as floats: one ``fori_loop``
+    over the ``sweeps d (d - 1)`` column updates c_j -= k c_i, U_j -= k U_i."""
     d = cell.shape[-1]
-    c = cell
-    for _ in range(sweeps):
-        for i in range(d):
-            for j in range(d):
-                if i == j:
-                    continue
-                ci, cj = c[:, i], c[:, j]
-                k = jnp.round(jnp.dot(cj, ci) / jnp.dot(ci, ci))
-                c = c.at[:, j].set(cj - k * ci)
-    return c
+    ij = np.asarray([(i, j) for i in range(d) for j in range(d) if i != j])
+    I_, J_ = jnp.asarray(ij[:, 0]), jnp.asarray(ij[:, 1])
+
+    def body(t, cu):
+        c, u = cu
+        i, j = I_[t % len(ij)], J_[t % len(ij)]
+        ci, cj = c[:, i], c[:, j]
+        k = jnp.round(jnp.dot(cj, ci) / jnp.dot(ci, ci))
+        return c.at[:, j].set(cj - k * ci), u.at[:, j].set(u[:, j] - k * u[:, i])
+
+    u0 = jnp.eye(d, dtype=cell.dtype)
+    return jax.lax.fori_loop(0, sweeps * len(ij), body, (cell, u0))[1]
 
 
 def reduce_state_cell(state: State) -> State:
