@@ -17,6 +17,8 @@ unchanged, and minimum images stay exact (see :func:`min_height`).
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -105,9 +107,11 @@ def reduce_cell(cell: Array, sweeps: int = 4) -> Array:
     return cell @ reduction_matrix(jax.lax.stop_gradient(cell), sweeps)
 
 
+@partial(jax.jit, static_argnames="sweeps")
 def reduction_matrix(cell: Array, sweeps: int = 4) -> Array:
     """The integer (unimodular) U of :func:`reduce_cell`, as floats: one ``fori_loop``
-    over the ``sweeps d (d - 1)`` column updates c_j -= k c_i, U_j -= k U_i."""
+    over the ``sweeps d (d - 1)`` column updates c_j -= k c_i, U_j -= k U_i. Jitted, so
+    the many displacement functions of one program share one trace."""
     d = cell.shape[-1]
     ij = np.asarray([(i, j) for i in range(d) for j in range(d) if i != j])
     I_, J_ = jnp.asarray(ij[:, 0]), jnp.asarray(ij[:, 1])
