@@ -6,7 +6,8 @@
   RelaxParams: trace + lower and XLA compile times, lines of the lowered program.
 * ``design.value_and_grad`` on a 3D N = 64 packing (the test-suite protocol): the first call
   (tracing + compilation + run) against the second (run only), and the compiled programs of
-  ``fwd_all`` / ``bwd`` (one each: steps with and without observables share a program).
+  ``fwd_all`` / ``bwd`` (one each: steps with and without observables share a program),
+  with the tracing and XLA-compile seconds of each (from jax's compile log).
 
 Run alone on the machine: compile times double when the cores are shared.
 Writes benchmarks/results/compile.{md,json}.
@@ -14,7 +15,10 @@ Writes benchmarks/results/compile.{md,json}.
 
 from __future__ import annotations
 
+import collections
 import importlib
+import logging
+import re
 import sys
 import time
 
@@ -55,12 +59,29 @@ packs = ds._stack([pack])
 theta = dict(D.THETA, phi=float(ds.packing_fraction(packs.diameters[0], packs.cell[0])))
 obj = {"kind": "G_at_strain", "index": -1, "target": 0.05}
 calls = []
+phases = collections.defaultdict(float)  # (phase, program) -> s, from jax's compile log
+
+
+class _Phases(logging.Handler):
+    def emit(self, r):
+        msg = r.getMessage()  # "... tracing + transforming bwd for pjit in", "... of jit(bwd) in"
+        m = (re.search(r"Finished (tracing) \+ transforming (\w+) for pjit in ([0-9.e-]+) sec", msg)
+             or re.search(r"Finished (XLA) compilation of jit\((\w+)\) in ([0-9.e-]+) sec", msg))
+        if m and m.group(2) in ("fwd_all", "bwd"):
+            phases[(m.group(1), m.group(2))] += float(m.group(3))
+
+
+for name in ("jax._src.dispatch", "jax._src.interpreters.pxla", "jax._src.compiler"):
+    logging.getLogger(name).addHandler(_Phases())
+jax.config.update("jax_log_compiles", True)
 for k in range(2):
     t0 = time.perf_counter()
     ds.value_and_grad(theta, packs, D.PROTO, obj, T.TIGHT)
     calls.append(time.perf_counter() - t0)
+jax.config.update("jax_log_compiles", False)
 design = dict(first_call_s=calls[0], second_call_s=calls[1],
-              fwd_all_programs=st_.fwd_all._cache_size(), bwd_programs=st_.bwd._cache_size())
+              fwd_all_programs=st_.fwd_all._cache_size(), bwd_programs=st_.bwd._cache_size(),
+              **{f"{ph}_{prog}_s": v for (ph, prog), v in phases.items()})
 print(design, flush=True)
 
 md = ["# Compile cost of the core programs", "",
@@ -70,5 +91,8 @@ md = ["# Compile cost of the core programs", "",
                         ("compile_s", "XLA compile s"), ("hlo_lines", "HLO lines")]), "",
       "`design.value_and_grad`, 3D N = 64, the test-suite protocol: first call "
       f"{design['first_call_s']:.1f} s, second {design['second_call_s']:.2f} s; compiled "
-      f"programs fwd_all {design['fwd_all_programs']}, bwd {design['bwd_programs']}."]
+      f"programs fwd_all {design['fwd_all_programs']}, bwd {design['bwd_programs']}. Of the "
+      "first call: " + ", ".join(f"{k[:-2].replace('_', ' ', 1)} {v:.1f} s"
+                                 for k, v in design.items() if k.startswith(("tracing", "XLA")))
+      + " (jax's compile log)."]
 C.write_results("compile", {"relax_core": rows, "design": design}, "\n".join(md), False)
