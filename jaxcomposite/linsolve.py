@@ -242,49 +242,61 @@ def _sparse_shifted(b_: hs.Bonds, active: Array, Q):
     (``diag_pivot_thresh=0``), so the diagonal of U holds the pivots of A = L D L^T and
     ``positive`` = all pivots > 0 (Sylvester's law of inertia). O(nnz fill) per try instead
     of the dense O((N d)^3); a ``jax.pure_callback`` (host round trip per call, so meant
-    for CPU; vmapped batches are solved one member after the other).
+    for CPU; vmapped batches are solved one member after the other). The shift is formed on
+    the device and the callback takes two packed arrays (bond indices; K, shift and rhs) and
+    returns one (u and the positivity flag): at N = 64 the round trip, not the
+    factorisation, is most of a solve's cost.
     """
     n, d = active.shape[0], b_.g.shape[-1]
-    out = (jax.ShapeDtypeStruct((n, d), jnp.float64), jax.ShapeDtypeStruct((), jnp.bool_))
+    nd, nb = n * d, b_.i.shape[0]
+    hd = jnp.diagonal(hs.diagonal_blocks(b_, n), axis1=-2, axis2=-1).reshape(-1)
+    actd = jnp.repeat(active, d)
+    n_actd = jnp.sum(actd)
+    s = jnp.where(n_actd > 0, jnp.sum(jnp.where(actd, jnp.abs(hd), 0.0))
+                  / jnp.maximum(n_actd, 1).astype(hd.dtype), 1.0)
+    s = jnp.maximum(s, 1e-300)
+    ij = jnp.concatenate([b_.i, b_.j])
+    kflat = b_.K.reshape(-1)
+    out = jax.ShapeDtypeStruct((nd + 1,), jnp.float64)
 
-    def host(i, j, K, act, rhs, lam):
+    def host(ij, x):
         import numpy as np
         import scipy.sparse as sp
         from scipy.sparse.linalg import splu
 
-        i, j, K, act = np.asarray(i), np.asarray(j), np.asarray(K), np.asarray(act, bool)
-        rhs, lam = np.asarray(rhs, np.float64), float(lam)
+        ij, x = np.asarray(ij), np.asarray(x, np.float64)
+        K = x[: nb * d * d].reshape(nb, d, d)
+        shift, rhs = x[nb * d * d: nb * d * d + nd], x[nb * d * d + nd:]
         on = np.any(K != 0.0, axis=(1, 2))
-        i, j, K = i[on], j[on], K[on]
+        i, j, K = ij[:nb][on], ij[nb:][on], K[on]
         a, c = np.meshgrid(np.arange(d), np.arange(d), indexing="ij")
         ri, rj = (i[:, None, None] * d + a).ravel(), (j[:, None, None] * d + a).ravel()
         ci, cj = (i[:, None, None] * d + c).ravel(), (j[:, None, None] * d + c).ravel()
         kv = K.ravel()
-        rows = np.concatenate([ri, rj, ri, rj])
-        cols = np.concatenate([ci, cj, cj, ci])
-        vals = np.concatenate([kv, kv, -kv, -kv])
-        H = sp.csc_matrix((vals, (rows, cols)), shape=(n * d, n * d))
-        hd = H.diagonal()
-        actd = np.repeat(act, d)
-        s = max(float(np.mean(np.abs(hd[actd]))) if actd.any() else 1.0, 1e-300)
-        shift = np.where(actd, max(lam, 1e-14 * s), s)
-        A = (H + sp.diags(shift)).tocsc()
+        dg = np.arange(nd)
+        rows = np.concatenate([ri, rj, ri, rj, dg])
+        cols = np.concatenate([ci, cj, cj, ci, dg])
+        vals = np.concatenate([kv, kv, -kv, -kv, shift])
+        A = sp.csc_matrix((vals, (rows, cols)), shape=(nd, nd))
+        fail = np.zeros(nd + 1)
         try:
             lu = splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                       options=dict(SymmetricMode=True))
         except RuntimeError:  # exactly singular pivot: not positive definite
-            return np.zeros((n, d)), np.bool_(False)
+            return fail
         piv = lu.U.diagonal()
         symmetric = np.array_equal(lu.perm_r, lu.perm_c)  # no pivoting off the diagonal
         if not (symmetric and np.all(np.isfinite(piv)) and np.all(piv > 0)):
-            return np.zeros((n, d)), np.bool_(False)
-        u = lu.solve(rhs.reshape(-1)).reshape(n, d)
-        return u, np.bool_(np.all(np.isfinite(u)))
+            return fail
+        u = lu.solve(rhs)
+        return np.concatenate([u, [1.0 if np.all(np.isfinite(u)) else 0.0]])
 
     def solve(rhs, lam):
-        u, positive = jax.pure_callback(host, out, b_.i, b_.j, b_.K, active, Q(rhs),
-                                        jnp.asarray(lam, jnp.float64),
-                                        vmap_method="sequential")
-        return jnp.where(positive, Q(u), 0.0), positive
+        lam = jnp.asarray(lam, jnp.float64)
+        shift = jnp.where(actd, jnp.maximum(lam, 1e-14 * s), s)
+        x = jnp.concatenate([kflat, shift, Q(rhs).reshape(-1)])
+        r = jax.pure_callback(host, out, ij, x, vmap_method="sequential")
+        positive = r[-1] > 0.5
+        return jnp.where(positive, Q(r[:nd].reshape(n, d)), 0.0), positive
 
     return solve
