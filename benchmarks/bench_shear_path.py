@@ -61,7 +61,7 @@ def curve(state, kappa, strains, max_iter, predict=True, dt_max=1.0, solver="aut
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=512)
+    ap.add_argument("--n", type=int, nargs="*", default=[512])
     ap.add_argument("--kappa", type=float, nargs="*", default=[1e-6, 1e-7])
     ap.add_argument("--phi", type=float, nargs="*", default=[0.874, 0.866])
     ap.add_argument("--points", type=int, default=30)
@@ -93,8 +93,8 @@ def main():
                  for dt in a.dt_max for mt, sv in pairs]
     strains = np.geomspace(1e-5, 0.1, a.points)
     rows = []
-    for phi in a.phi:
-        s = packing(a.n, phi)
+    for n, phi in [(n, phi) for n in a.n for phi in a.phi]:
+        s = packing(n, phi)
         m = jc.measure(s)
         first = {mode: True for mode in modes}
         for k in a.kappa:
@@ -105,7 +105,7 @@ def main():
                     r = curve(s, k, strains, a.max_iter, *mode)
                     r["first_call_s"] = r_c["wall_s"]
                     first[mode] = False
-                r.update(n=a.n, phi=phi, kappa_m=k, p0=m["pressure"], z0=m["z_nr"],
+                r.update(n=n, phi=phi, kappa_m=k, p0=m["pressure"], z0=m["z_nr"],
                          predict="on" if mode[0] else "off", dt_max=mode[1], solver=mode[2],
                          method=mode[3],
                          load=os.getloadavg()[0])
@@ -114,12 +114,13 @@ def main():
     cols = [("n", "N"), ("phi", "phi"), ("p0", "p (kappa 0)"), ("kappa_m", "kappa_m"),
             ("predict", "predictor"), ("dt_max", "dt_max"), ("solver", "Newton solver"),
             ("method", "Newton stage"),
-            ("points", "points"), ("wall_s", "wall s"), ("fire_iterations", "FIRE it."),
+            ("points", "points"), ("wall_s", "wall s"), ("first_call_s", "first call s"),
+            ("fire_iterations", "FIRE it."),
             ("newton_trials", "Newton steps"), ("worst_fire", "worst FIRE"),
             ("worst_newton", "worst Newton"), ("not_converged", "not conv."),
             ("z_nr_last", "z_nr at 0.1"), ("tau_last", "tau at 0.1"), ("load", "load")]
     cmd = "python benchmarks/bench_shear_path.py " + " ".join(
-        [f"--n {a.n}", "--kappa " + " ".join(map(str, a.kappa)),
+        ["--n " + " ".join(map(str, a.n)), "--kappa " + " ".join(map(str, a.kappa)),
          "--phi " + " ".join(map(str, a.phi)), f"--points {a.points}", f"--max-iter {a.max_iter}",
          f"--predict {a.predict}", "--dt-max " + " ".join(map(str, a.dt_max)),
          "--solver " + " ".join(a.solver), "--method " + " ".join(a.method)]

@@ -162,6 +162,11 @@ def solve(b_: hs.Bonds, rhs: Array, active: Array, method: str = "auto", rtol: f
     raise ValueError(f"method: must be one of 'auto', 'dense', 'cg', got {method!r}")
 
 
+#: shifted_solver("auto") on CPU: dense Cholesky up to this many degrees of freedom (N d),
+#: the host sparse factorisation above (its round trip costs more than a small dense solve)
+SHIFTED_DENSE_MAX_CPU = 192
+
+
 def shifted_solver(b_: hs.Bonds, active: Array, method: str = "auto", maxiter: int = 2000):
     """Prepare solves of (Q H Q + lam Q) u = Q rhs for damped (Levenberg-Marquardt) Newton.
 
@@ -174,14 +179,18 @@ def shifted_solver(b_: hs.Bonds, active: Array, method: str = "auto", maxiter: i
     CG iterate of a positive definite system is a descent direction, which is all a damped
     Newton step needs (Steihaug, SIAM J. Numer. Anal. 20, 626 (1983)).
     sparse: host SuperLU (:func:`_sparse_shifted`), exact like dense at O(fill) cost.
-    ``method="auto"``: sparse on the CPU backend (measured 12x faster than dense at N = 128
-    through shear jamming, ``benchmarks/results/shear_path_sparse_n128.md``), else dense
-    for N d <= 1200 and cg above (a host callback per solve would stall an accelerator).
+    ``method="auto"``: on the CPU backend dense for N d <= :data:`SHIFTED_DENSE_MAX_CPU`
+    and sparse above (whole damped-Newton shear curves, 2D, ``python
+    benchmarks/bench_shear_path.py --n 64 128 --combos lm:dense lm:sparse``: dense 3.0x
+    faster at N = 64, sparse 1.25x faster at N = 128,
+    ``benchmarks/results/shear_path_lm_solvers.md``);
+    elsewhere dense for N d <= 1200 and cg above (a host callback per solve would stall an
+    accelerator).
     """
     n, d = active.shape[0], b_.g.shape[-1]
     if method == "auto":
         if jax.default_backend() == "cpu":
-            method = "sparse"
+            method = "dense" if n * d <= SHIFTED_DENSE_MAX_CPU else "sparse"
         else:
             method = "dense" if n * d <= 1200 else "cg"
     Q = projector(active)

@@ -11,6 +11,7 @@ from conftest import N2, TIGHT, cured, energy_j, forces_j, random_state, relaxed
 
 from jaxcomposite import cell as cl
 from jaxcomposite import neighbors as nb
+from jaxcomposite import linsolve as ls
 
 rx = importlib.import_module("jaxcomposite.relax")  # the module (jc.relax is the function)
 P = TIGHT  # one static parameter set for the whole suite: one compile per shape
@@ -151,8 +152,10 @@ def test_damped_and_line_newton_agree_on_a_smooth_step(cured2d):
         out.append(np.asarray(s.positions))
     assert np.abs(out[0] - out[1]).max() < 1e-9
     assert np.abs(out[0] - out[2]).max() < 1e-9  # host sparse factorisation == dense
-    s_auto, _, _ = rx.relax(s0, params=P._replace(newton_method="lm"))  # CPU: sparse
-    assert np.abs(np.asarray(s_auto.positions) - out[2]).max() == 0.0
+    # "auto" on CPU: dense up to SHIFTED_DENSE_MAX_CPU degrees of freedom, sparse above
+    s_auto, _, _ = rx.relax(s0, params=P._replace(newton_method="lm"))
+    small = s0.positions.size <= ls.SHIFTED_DENSE_MAX_CPU
+    assert np.abs(np.asarray(s_auto.positions) - out[0 if small else 2]).max() == 0.0
 
 
 def test_bad_params(pack2d):
