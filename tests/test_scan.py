@@ -34,6 +34,10 @@ from jaxcomposite.scan import (
 )
 from jaxcomposite.schedule import Refine
 
+# One xdist worker runs this module (the suite runs with --dist loadgroup), so
+# the module fixture ``reference`` (a scan, ~60 s) is computed once, not once per worker.
+pytestmark = pytest.mark.xdist_group("scan")
+
 # n = 40 is the smallest 2D size the hard-sphere stage accepts at phi_eq = 0.80 (box side
 # >= 4 D_max); same n as tests/test_pipeline.py so the MC compiles once per session.
 SPEC = dict(n=40, samples=2, phi_eq=[0.80], phi=[0.81], kappa_m=[0.0, 1e-5], strain_points=3,
