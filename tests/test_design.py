@@ -13,9 +13,6 @@ from jaxcomposite import _design_steps as st_
 from jaxcomposite import design as ds
 from jaxcomposite._design_loop import proto_of
 
-# The tests of this module compile the same protocol steps (pack2d, TIGHT): one xdist worker
-# runs them all (the suite runs with --dist loadgroup), so each step compiles once.
-pytestmark = pytest.mark.xdist_group("design")
 
 PROTO = ds.Protocol(n_eps=1, n_prep=2, cycles=1, n_quarter=1, n_post=1,
                     strains=(1e-3, 3e-3, 1e-2))

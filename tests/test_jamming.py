@@ -9,9 +9,6 @@ from conftest import random_state, relaxed, response
 from jaxcomposite import jamming as jm
 from jaxcomposite.cell import packing_fraction, rescale_to_phi
 
-# One xdist worker runs this module (the suite runs with --dist loadgroup), so
-# the module fixtures (``phiJ``: a bisection of relaxations) are computed once, not once per worker.
-pytestmark = pytest.mark.xdist_group("jamming")
 
 P_TOL = 1e-10
 

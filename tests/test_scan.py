@@ -34,9 +34,6 @@ from jaxcomposite.scan import (
 )
 from jaxcomposite.schedule import Refine
 
-# One xdist worker runs this module (the suite runs with --dist loadgroup), so
-# the module fixture ``reference`` (a scan, ~60 s) is computed once, not once per worker.
-pytestmark = pytest.mark.xdist_group("scan")
 
 # n = 40 is the smallest 2D size the hard-sphere stage accepts at phi_eq = 0.80 (box side
 # >= 4 D_max); same n as tests/test_pipeline.py so the MC compiles once per session.
