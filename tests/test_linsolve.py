@@ -146,3 +146,19 @@ def test_shifted_solver_bad_method(pack2d):
     b = hs.bonds(pack2d, nb.all_pairs(pack2d.n))
     with pytest.raises(ValueError, match="method"):
         ls.shifted_solver(b, jnp.ones((pack2d.n,), bool), method="lu")
+
+
+@pytest.mark.parametrize("n", [32, 100])
+def test_shifted_solver_auto_size_rule(n):
+    """'auto' on CPU: dense (no host callback) up to SHIFTED_DENSE_MAX_CPU degrees of
+    freedom, the host sparse factorisation (a pure_callback) above. Traced only."""
+    from conftest import random_state
+
+    if jax.default_backend() != "cpu":
+        pytest.skip("the size rule is the CPU one")
+    s = random_state(n, 2, 0.9, seed=1)
+    b = hs.bonds(s, nb.all_pairs(n))
+    act = jnp.ones((n,), bool)
+    F = jnp.ones((n, 2), jnp.float64)
+    jaxpr = str(jax.make_jaxpr(lambda F: ls.shifted_solver(b, act, "auto")(F, 1e-3))(F))
+    assert ("pure_callback" in jaxpr) == (n * 2 > ls.SHIFTED_DENSE_MAX_CPU)
