@@ -78,8 +78,8 @@ class RelaxParams(NamedTuple):
     newton_rtol: float = 1e-3
     newton_max: int = 20
     solver: str = "auto"  # Newton solves: "auto" | "dense" | "cg" | "sparse" (lm only, host;
-    #                       lm with "auto" on CPU: dense for N d <= 192, else sparse;
-    #                       see linsolve.shifted_solver)
+    #                       lm with "auto" on CPU: N d <=
+    #                       linsolve.SHIFTED_DENSE_MAX_CPU dense, else sparse)
     u_floor: float = 1e-20  # per particle, particles only (no springs)
     u_floor_springs: float = 1e-30  # per particle, with springs
     newton_max_step: float = 0.05

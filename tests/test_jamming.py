@@ -9,7 +9,6 @@ from conftest import random_state, relaxed, response
 from jaxcomposite import jamming as jm
 from jaxcomposite.cell import packing_fraction, rescale_to_phi
 
-
 P_TOL = 1e-10
 
 

@@ -11,7 +11,6 @@ from jaxcomposite import io
 from jaxcomposite.cell import packing_fraction
 from jaxcomposite.prepare.pipeline import PrepareSpec, prepare, validate, write_prepared
 
-
 # n = 40, phi_eq = 0.80, hs_sweeps = 50: the same hard-sphere shapes as tests/test_scan.py.
 TINY = PrepareSpec(dim=2, n=40, phi_eq=0.80, phi=0.805, seed=3, kappa_m=1e-5, hs_sweeps=50)
 

@@ -34,7 +34,6 @@ from jaxcomposite.scan import (
 )
 from jaxcomposite.schedule import Refine
 
-
 # n = 40 is the smallest 2D size the hard-sphere stage accepts at phi_eq = 0.80 (box side
 # >= 4 D_max); same n as tests/test_pipeline.py so the MC compiles once per session.
 SPEC = dict(n=40, samples=2, phi_eq=[0.80], phi=[0.81], kappa_m=[0.0, 1e-5], strain_points=3,
