@@ -8,6 +8,8 @@ re-exported by :mod:`jaxcomposite.analysis`.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from ._powerlaw import _loglog, _window_fits, alpha_max, power_law_fit
@@ -109,3 +111,66 @@ def crossing_stress(tau, z_nr, z_iso: float = 4.0):
     t = (z_iso - z[i - 1]) / (z[i] - z[i - 1])
     x0, x1 = np.log10(tau[i - 1]), np.log10(tau[i])
     return float(10 ** (x0 + t * (x1 - x0)))
+
+
+class NetworkRegime(NamedTuple):
+    tau_net: float  #: stress at the first step with non-rattler contacts (z_nr > 0)
+    z_net: float  #: z_nr at that step (frictionless networks form near z_iso at once)
+    tau_iso: float  #: stress where z_nr crosses z_iso (interpolated, :func:`crossing_stress`)
+    decades: float  #: log10(tau_iso / tau_net)
+    alpha: float  #: secant exponent log(G_iso / G_net) / log(tau_iso / tau_net)
+    alpha_pre: float  #: the same from the last step before the network formed
+
+
+def network_regime(tau, G, z_nr, z_iso: float = 4.0):
+    """Exponent of the regime between the contact network's formation and isostaticity.
+
+    Below z_iso the paper's composites stiffen through the springs, G~ ~ kappa_m U_na^2
+    (Fig. 4e), and the 3/2 regime ends where z_nr reaches z_iso. Along a path of an
+    unjammed, cured packing, z_nr is 0 until the non-rattler contact network forms in one
+    event (frictionless shear jamming is discontinuous: z_nr jumps to ~z_iso - 0.5), then
+    rises to z_iso. This returns that regime's secant exponent,
+
+        alpha = log(G(tau_iso) / G(tau_net)) / log(tau_iso / tau_net),
+
+    with G(tau_iso) interpolated log-log between the steps bracketing the crossing. The
+    window has no free threshold: any threshold between 0 and the jump picks the same step.
+
+    Args:
+        tau, G, z_nr: (n,) along the path, in step order (any common stress unit).
+        z_iso: the isostatic contact number 2d.
+    Returns:
+        :class:`NetworkRegime`. All NaN when the network exists at the first step
+        (pre-jammed) or never forms; tau_iso onwards NaN when z_nr never crosses z_iso.
+        Steps with tau <= 0 or G <= 0 are skipped for the interpolation.
+
+    Examples:
+        >>> tau = np.logspace(-10, -6, 41)
+        >>> z = np.where(tau < 1e-9, 0.0, 3.5 + 0.25 * np.log10(tau / 1e-9))
+        >>> G = np.where(tau < 1e-9, 1e-6, 1e-6 * (tau / 1e-9) ** 1.5)
+        >>> r = network_regime(tau, G, z)
+        >>> round(r.decades, 6), round(r.alpha, 6)
+        (2.0, 1.5)
+    """
+    tau = np.asarray(tau, float).ravel()
+    G = np.asarray(G, float).ravel()
+    z = np.asarray(z_nr, float).ravel()
+    nan = NetworkRegime(*([np.nan] * 6))
+    formed = np.nonzero(z > 0)[0]
+    if formed.size == 0 or formed[0] == 0:
+        return nan
+    i = formed[0]
+    good = (tau > 0) & (G > 0) & np.isfinite(tau) & np.isfinite(G)
+    if not good[i]:
+        return nan
+    t_iso = crossing_stress(tau, z, z_iso)
+    if not (np.isfinite(t_iso) and t_iso > tau[i]):
+        return NetworkRegime(float(tau[i]), float(z[i]), np.nan, np.nan, np.nan, np.nan)
+    o = np.argsort(tau[good])
+    lg_iso = np.interp(np.log(t_iso), np.log(tau[good][o]), np.log(G[good][o]))
+
+    def secant(j):
+        return float((lg_iso - np.log(G[j])) / np.log(t_iso / tau[j])) if good[j] else np.nan
+
+    return NetworkRegime(float(tau[i]), float(z[i]), float(t_iso),
+                         float(np.log10(t_iso / tau[i])), secant(i), secant(i - 1))

@@ -267,3 +267,39 @@ def test_summarise_curve():
     assert s.tau_iso == pytest.approx(10**-6.5, rel=1e-6)
     assert s.z_nr_at_U_max == pytest.approx(4.0, abs=0.03)
     assert s.U_na2_max == pytest.approx(U.max())
+
+
+def test_network_regime_hand_computed():
+    """Secant exponent from the formation step to the interpolated z_iso crossing, computed
+    by hand on a five-step path; the pre-jump variant starts one step earlier."""
+    tau = np.array([1e-10, 1e-9, 1e-8, 1e-7, 1e-6])
+    G = np.array([1e-6, 2e-6, 4e-6, 1e-4, 1e-3])
+    z = np.array([0.0, 3.6, 3.8, 4.2, 4.3])
+    r = an.network_regime(tau, G, z)
+    t_iso = 10 ** (-8 + 0.5)  # z = 4 halfway (log tau) between 1e-8 and 1e-7
+    g_iso = np.exp(0.5 * (np.log(4e-6) + np.log(1e-4)))
+    assert r.tau_net == 1e-9 and r.z_net == 3.6
+    assert r.tau_iso == pytest.approx(t_iso, rel=1e-12)
+    assert r.decades == pytest.approx(1.5, rel=1e-12)
+    assert r.alpha == pytest.approx(np.log(g_iso / 2e-6) / np.log(t_iso / 1e-9), rel=1e-12)
+    assert r.alpha_pre == pytest.approx(np.log(g_iso / 1e-6) / np.log(t_iso / 1e-10),
+                                        rel=1e-12)
+    # a planted power law between formation and z_iso is recovered exactly
+    tt = np.logspace(-10, -6, 41)
+    zz = np.where(tt < 1e-9, 0.0, 3.5 + 0.25 * np.log10(tt / 1e-9))
+    gg = np.where(tt < 1e-9, 1e-6, 1e-6 * (tt / 1e-9) ** 1.5)
+    assert an.network_regime(tt, gg, zz).alpha == pytest.approx(1.5, abs=1e-12)
+
+
+def test_network_regime_undefined_cases():
+    tau = np.array([1e-10, 1e-9, 1e-8])
+    G = np.array([1e-6, 2e-6, 4e-6])
+    pre = an.network_regime(tau, G, np.array([3.9, 4.0, 4.1]))  # jammed at rest
+    assert all(np.isnan(pre))
+    never = an.network_regime(tau, G, np.zeros(3))
+    assert all(np.isnan(never))
+    short = an.network_regime(tau, G, np.array([0.0, 3.5, 3.7]))  # never isostatic
+    assert short.tau_net == 1e-9 and short.z_net == 3.5
+    assert np.isnan(short.tau_iso) and np.isnan(short.alpha)
+    unrelaxed = an.network_regime(tau, np.array([1e-6, -1.0, 4e-6]), np.array([0, 3.5, 4.1]))
+    assert all(np.isnan(unrelaxed))  # G <= 0 at the formation step: no start point

@@ -1,0 +1,181 @@
+"""How the stiffening curves at the paper's state point change with N (finite-size check).
+
+    python benchmarks/bench_finite_size.py [--sizes 256 512 1024] [--phi-eq 0.86] [--phi 0.885]
+
+Reads the committed result files of ``bench_equilibrated_stiffening.py``
+(``results/stiffening_equilibrated_n<N>_phieq<X>_phi<Y>_s*.h5``: packings from long
+swap-MC chains, compressed, cured, sheared quasi-statically) and reports, per N and
+kappa_m, over curves (mean +- standard error):
+
+- alpha_max: the paper's exponent, the largest slope of G~(tau~) fitted over half-decade
+  stress windows (Extended Data Fig. 4(d));
+- the contact network's formation: the first step with non-rattler contacts (z_nr > 0),
+  its strain Gamma_net and the z_nr it jumps to (frictionless jamming is discontinuous:
+  z_nr goes from 0 to near z_iso = 2d in one event);
+- the regime between that event and the crossing of z_iso (the paper's 3/2 regime lies
+  below z_iso, Fig. 4e): its width in decades of stress and its exponent, the secant
+  log(G~_iso / G~_net) / log(tau~_iso / tau~_net), with G~_iso interpolated log-log at the
+  crossing stress (and the same from the last step before the jump, which adds the
+  jump's own rise);
+- the largest window slope inside that regime (half-decade windows, >= 3 points).
+
+The window is defined by the contact network, not by a multiple of G_0, so it has no free
+threshold (any threshold in 0 < z_nr < the jump gives the same first step). It is a
+diagnostic of how the transition sharpens or smooths with N, not the paper's alpha_max.
+Writes results/finite_size.{md,json} and results/finite_size.png (strain-averaged
+ensemble curves, one panel per kappa_m, one line per N).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import sys
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+from jaxcomposite import analysis, io  # noqa: E402
+
+RESULTS = os.path.join(HERE, "results")
+
+
+def files(n, phi_eq, phi):
+    """The committed per-packing result files of one N (not the ``_fine`` variants)."""
+    pat = os.path.join(RESULTS, f"stiffening_equilibrated_n{n}_phieq{phi_eq:g}_phi{phi:g}_s*.h5")
+    return sorted(glob.glob(pat))
+
+
+def curves(paths):
+    """kappa_m -> [dict(strain, tau~, G~, z_nr)] of every run (stresses along the shear)."""
+    out: dict = {}
+    for p in paths:
+        for _, attrs, c in io.iter_runs(p):
+            d = int(attrs.get("direction", 1))
+            c = {k: np.asarray(v, float) for k, v in c.items()}
+            ok = c["converged"] > 0.5 if "converged" in c else np.ones(c["tau"].shape, bool)
+            if "mean_force" in c:  # the paper's absolute criterion counts as relaxed too
+                ok = ok | (c["mean_force"] <= 5e-13)
+            out.setdefault(float(attrs["kappa_m"]), []).append(dict(
+                strain=d * c["strain"], tau=analysis.normalise(d * c["tau"]),
+                G=analysis.normalise(c["G"]), z=c["z_nr"], ok=ok))
+    return out
+
+
+def network_regime(c, springs, dim=2):
+    """Per curve: (alpha_max, Gamma_net, z_net, decades net -> z_iso, secant exponent, the
+    same from the step before the jump, largest window slope inside the regime), from
+    :func:`jaxcomposite.analysis.network_regime` on the relaxed points. NaN where undefined
+    (kappa_m = 0: no spring-carried regime; jammed at rest; no z_iso crossing)."""
+    good = c["ok"] & (c["tau"] > 0) & (c["G"] > 0)
+    tau, G, z, strain = c["tau"][good], c["G"][good], c["z"][good], c["strain"][good]
+    am = analysis.alpha_max(tau, G).alpha
+    r = analysis.network_regime(tau, G, z, 2 * dim)
+    if not springs or not np.isfinite(r.tau_net):
+        return (am,) + (np.nan,) * 6
+    sel = (tau >= r.tau_net) & (tau <= r.tau_iso)
+    inner = analysis.alpha_max(tau[sel], G[sel], n_min=3).alpha if sel.sum() >= 3 else np.nan
+    gnet = float(strain[np.nonzero(tau == r.tau_net)[0][0]])
+    return (am, gnet, r.z_net, r.decades, r.alpha, r.alpha_pre, inner)
+
+
+def ms(v):
+    v = np.asarray(v, float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return np.nan, np.nan, 0
+    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else np.nan, v.size
+
+
+def ensemble(cs):
+    """Strain-averaged ensemble curve (<tau~>(Gamma), <G~>(Gamma)) over the relaxed points."""
+    keep = [c["ok"] & (c["strain"] > 0) for c in cs]
+    a = analysis.strain_average([c["strain"][k] for c, k in zip(cs, keep)],
+                                {"tau": [c["tau"][k] for c, k in zip(cs, keep)],
+                                 "G": [c["G"][k] for c, k in zip(cs, keep)]})
+    return a.mean["tau"], a.mean["G"], a.count
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="+", default=[256, 512, 1024])
+    ap.add_argument("--phi-eq", type=float, default=0.86)
+    ap.add_argument("--phi", type=float, default=0.885)
+    ap.add_argument("--tag", default="")
+    a = ap.parse_args()
+    rows, ens = [], {}
+    names = ["alpha_max", "Gamma_net", "z_net", "decades", "secant", "secant_pre",
+             "inner_max"]
+    for n in a.sizes:
+        paths = files(n, a.phi_eq, a.phi)
+        if not paths:
+            print(f"N = {n}: no result files ({a.phi_eq:g} -> {a.phi:g}); skipped", flush=True)
+            continue
+        for k, cs in sorted(curves(paths).items()):
+            per = np.array([network_regime(c, k > 0) for c in cs], float).reshape(-1, len(names))
+            row = dict(n=n, kappa_m=k, packings=len(paths), curves=len(cs))
+            for j, name in enumerate(names):
+                m, se, cnt = ms(per[:, j])
+                row[name], row[name + "_sem"], row[name + "_n"] = m, se, cnt
+                row[name + "_values"] = [float(x) for x in per[:, j]]
+            rows.append(row)
+            ens[(n, k)] = ensemble(cs)
+    if not rows:
+        sys.exit("no result files for any size")
+
+    def f(r, name, fmt="{:.2f}"):
+        if not np.isfinite(r[name]):
+            return "-"
+        se = r[name + "_sem"]
+        return (fmt.format(r[name]) + (" +- " + fmt.format(se) if np.isfinite(se) else "")
+                + f" ({r[name + '_n']})")
+
+    md = ["# Stiffening curves vs N at phi_eq = %g -> phi = %g" % (a.phi_eq, a.phi), "",
+          "Command: `python benchmarks/bench_finite_size.py --sizes "
+          + " ".join(str(s) for s in a.sizes) + "`. Per N and kappa_m, mean +- SE over "
+          "curves (count in brackets); the network regime runs from the first step with "
+          "non-rattler contacts to the z_iso crossing (docstring).", "",
+          "| N | kappa_m | packings | curves | alpha_max (paper) | Gamma_net | z_nr after the "
+          "jump | decades net -> z_iso | secant exponent net -> z_iso | the same from the "
+          "step before the jump | largest window slope inside |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        md.append(f"| {r['n']} | {r['kappa_m']:g} | {r['packings']} | {r['curves']} | "
+                  f"{f(r, 'alpha_max')} | {f(r, 'Gamma_net', '{:.4f}')} | {f(r, 'z_net')} | "
+                  f"{f(r, 'decades')} | {f(r, 'secant')} | {f(r, 'secant_pre')} | "
+                  f"{f(r, 'inner_max')} |")
+    md = "\n".join(md) + "\n"
+    print(md)
+    tag = f"_{a.tag}" if a.tag else ""
+    with open(os.path.join(RESULTS, f"finite_size{tag}.md"), "w") as fh:
+        fh.write(md)
+    with open(os.path.join(RESULTS, f"finite_size{tag}.json"), "w") as fh:
+        json.dump(dict(args=vars(a), rows=rows), fh, indent=1)
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    ks = sorted({k for _, k in ens})
+    fig, axs = plt.subplots(1, len(ks), figsize=(4.2 * len(ks), 3.8), squeeze=False)
+    for ax, k in zip(axs[0], ks):
+        for n in a.sizes:
+            if (n, k) in ens:
+                t, g, cnt = ens[(n, k)]
+                ax.loglog(t, g, ".-", ms=3, lw=1, label=f"N = {n} ({cnt} curves)")
+        t0 = np.array([1e-9, 1e-8])
+        ax.loglog(t0, 3e-6 * (t0 / 1e-9) ** 1.5, "k:", lw=1)
+        ax.text(t0[1], 3e-6 * 10 ** 1.5, "3/2", fontsize=8)
+        ax.set(xlabel=r"$\tilde\tau$", ylabel=r"$\tilde G$", title=f"kappa_m = {k:g}")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    out = os.path.join(RESULTS, f"finite_size{tag}.png")
+    fig.savefig(out, dpi=130)
+    print("figure:", out)
+
+
+if __name__ == "__main__":
+    main()
