@@ -22,8 +22,8 @@ kappa_m, over curves (mean +- standard error):
 The window is defined by the contact network, not by a multiple of G_0, so it has no free
 threshold (any threshold in 0 < z_nr < the jump gives the same first step). It is a
 diagnostic of how the transition sharpens or smooths with N, not the paper's alpha_max.
-Writes results/finite_size.{md,json} and results/finite_size.png (strain-averaged
-ensemble curves, one panel per kappa_m, one line per N).
+Writes results/finite_size.{md,json} and results/finite_size.png (every curve, G~ and z_nr
+vs tau~, one column per kappa_m, one colour per N).
 """
 
 from __future__ import annotations
@@ -91,15 +91,6 @@ def ms(v):
     return float(v.mean()), float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else np.nan, v.size
 
 
-def ensemble(cs):
-    """Strain-averaged ensemble curve (<tau~>(Gamma), <G~>(Gamma)) over the relaxed points."""
-    keep = [c["ok"] & (c["strain"] > 0) for c in cs]
-    a = analysis.strain_average([c["strain"][k] for c, k in zip(cs, keep)],
-                                {"tau": [c["tau"][k] for c, k in zip(cs, keep)],
-                                 "G": [c["G"][k] for c, k in zip(cs, keep)]})
-    return a.mean["tau"], a.mean["G"], a.count
-
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[256, 512, 1024])
@@ -107,7 +98,7 @@ def main():
     ap.add_argument("--phi", type=float, default=0.885)
     ap.add_argument("--tag", default="")
     a = ap.parse_args()
-    rows, ens = [], {}
+    rows, ens = [], {}  # ens: (N, kappa_m) -> the curves
     names = ["alpha_max", "Gamma_net", "z_net", "decades", "secant", "secant_pre",
              "inner_max"]
     for n in a.sizes:
@@ -123,7 +114,7 @@ def main():
                 row[name], row[name + "_sem"], row[name + "_n"] = m, se, cnt
                 row[name + "_values"] = [float(x) for x in per[:, j]]
             rows.append(row)
-            ens[(n, k)] = ensemble(cs)
+            ens[(n, k)] = cs
     if not rows:
         sys.exit("no result files for any size")
 
@@ -160,17 +151,25 @@ def main():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     ks = sorted({k for _, k in ens})
-    fig, axs = plt.subplots(1, len(ks), figsize=(4.2 * len(ks), 3.8), squeeze=False)
-    for ax, k in zip(axs[0], ks):
+    fig, axs = plt.subplots(2, len(ks), figsize=(4.2 * len(ks), 6.6), squeeze=False,
+                            sharex="col")
+    colours = dict(zip(a.sizes, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    for j, k in enumerate(ks):
         for n in a.sizes:
-            if (n, k) in ens:
-                t, g, cnt = ens[(n, k)]
-                ax.loglog(t, g, ".-", ms=3, lw=1, label=f"N = {n} ({cnt} curves)")
+            for i, c in enumerate(ens.get((n, k), [])):
+                good = c["ok"] & (c["tau"] > 0) & (c["G"] > 0)
+                lab = f"N = {n} ({len(ens[(n, k)])} curves)" if i == 0 else None
+                axs[0, j].loglog(c["tau"][good], c["G"][good], "-", lw=0.7, alpha=0.7,
+                                 color=colours[n], label=lab)
+                axs[1, j].semilogx(c["tau"][good], c["z"][good], "-", lw=0.7, alpha=0.7,
+                                   color=colours[n])
         t0 = np.array([1e-9, 1e-8])
-        ax.loglog(t0, 3e-6 * (t0 / 1e-9) ** 1.5, "k:", lw=1)
-        ax.text(t0[1], 3e-6 * 10 ** 1.5, "3/2", fontsize=8)
-        ax.set(xlabel=r"$\tilde\tau$", ylabel=r"$\tilde G$", title=f"kappa_m = {k:g}")
-        ax.legend(fontsize=7)
+        axs[0, j].loglog(t0, 3e-6 * (t0 / 1e-9) ** 1.5, "k:", lw=1)
+        axs[0, j].text(t0[1], 3e-6 * 10 ** 1.5, "3/2", fontsize=8)
+        axs[0, j].set(ylabel=r"$\tilde G$", title=f"kappa_m = {k:g}")
+        axs[1, j].axhline(4.0, color="k", ls=":", lw=1)
+        axs[1, j].set(xlabel=r"$\tilde\tau$", ylabel=r"$z_{nr}$")
+        axs[0, j].legend(fontsize=7)
     fig.tight_layout()
     out = os.path.join(RESULTS, f"finite_size{tag}.png")
     fig.savefig(out, dpi=130)
