@@ -169,6 +169,7 @@ def main():
         axs[0, j].set(ylabel=r"$\tilde G$", title=f"kappa_m = {k:g}")
         axs[1, j].axhline(4.0, color="k", ls=":", lw=1)
         axs[1, j].set(xlabel=r"$\tilde\tau$", ylabel=r"$z_{nr}$")
+        axs[0, j].set_xlim(left=1e-12)  # unjammed steps below carry no stiffening
         axs[0, j].legend(fontsize=7)
     fig.tight_layout()
     out = os.path.join(RESULTS, f"finite_size{tag}.png")
