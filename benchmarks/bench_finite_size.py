@@ -39,6 +39,10 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
+sys.path.insert(0, HERE)
+
+from bench_stiffening import PAPER_ATOL  # noqa: E402
+
 from jaxcomposite import analysis, io  # noqa: E402
 
 RESULTS = os.path.join(HERE, "results")
@@ -59,7 +63,7 @@ def curves(paths):
             c = {k: np.asarray(v, float) for k, v in c.items()}
             ok = c["converged"] > 0.5 if "converged" in c else np.ones(c["tau"].shape, bool)
             if "mean_force" in c:  # the paper's absolute criterion counts as relaxed too
-                ok = ok | (c["mean_force"] <= 5e-13)
+                ok = ok | (c["mean_force"] <= PAPER_ATOL)
             out.setdefault(float(attrs["kappa_m"]), []).append(dict(
                 strain=d * c["strain"], tau=analysis.normalise(d * c["tau"]),
                 G=analysis.normalise(c["G"]), z=c["z_nr"], ok=ok))
@@ -83,14 +87,6 @@ def network_regime(c, springs, dim=2):
     return (am, gnet, r.z_net, r.decades, r.alpha, r.alpha_pre, inner)
 
 
-def ms(v):
-    v = np.asarray(v, float)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return np.nan, np.nan, 0
-    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else np.nan, v.size
-
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[256, 512, 1024])
@@ -110,7 +106,8 @@ def main():
             per = np.array([network_regime(c, k > 0) for c in cs], float).reshape(-1, len(names))
             row = dict(n=n, kappa_m=k, packings=len(paths), curves=len(cs))
             for j, name in enumerate(names):
-                m, se, cnt = ms(per[:, j])
+                m, se = analysis.mean_sem(per[:, j])
+                cnt = int(np.isfinite(per[:, j]).sum())
                 row[name], row[name + "_sem"], row[name + "_n"] = m, se, cnt
                 row[name + "_values"] = [float(x) for x in per[:, j]]
             rows.append(row)
