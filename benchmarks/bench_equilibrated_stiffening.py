@@ -151,9 +151,13 @@ def main():
             todo = [p for p in todo if p[0] in a.only]
         for ptag, rec, info in todo:
             path = os.path.join(work, f"stiffening_equilibrated_{tag}_{ptag}.h5")
-            if a.summarise_only and not os.path.exists(path) and ptag in committed:
-                paths.append(os.path.join(RESULTS, os.path.basename(path)))  # committed copy
-                used.append(committed[ptag])
+            kept = os.path.join(RESULTS, os.path.basename(path))  # its committed copy
+            if (a.summarise_only and not os.path.exists(path)
+                    and (ptag in committed or os.path.exists(kept))):
+                # (a run with --only rewrites the summary with its packings alone, so the
+                # committed copy, not the summary, says which packings were sheared)
+                paths.append(kept)
+                used.append(committed.get(ptag, info))
                 continue
             cache = path + ".cache"
             info_path = os.path.join(cache, "chain.json")  # the state the packing came from
