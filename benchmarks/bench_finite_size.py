@@ -22,8 +22,10 @@ kappa_m, over curves (mean +- standard error):
 The window is defined by the contact network, not by a multiple of G_0, so it has no free
 threshold (any threshold in 0 < z_nr < the jump gives the same first step). It is a
 diagnostic of how the transition sharpens or smooths with N, not the paper's alpha_max.
-Writes results/finite_size.{md,json} and results/finite_size.png (every curve, G~ and z_nr
-vs tau~, one column per kappa_m, one colour per N).
+Also lists the ensemble exponents of each N's committed summary
+(``bench_equilibrated_stiffening.py``). Writes results/finite_size.{md,json},
+results/finite_size.png (every curve, G~ and z_nr vs tau~, one column per kappa_m, one colour
+per N) and results/finite_size_alpha.png (the exponents vs N, with 3/2 and 2/3).
 """
 
 from __future__ import annotations
@@ -87,6 +89,24 @@ def network_regime(c, springs, dim=2):
     return (am, gnet, r.z_net, r.decades, r.alpha, r.alpha_pre, inner)
 
 
+ENSEMBLE = ("alpha_max_strain_avg", "alpha_max_ensemble", "alpha_max_below_iso")
+
+
+def ensemble(n, phi_eq, phi, kappa):
+    """The ensemble exponents of one N and kappa_m from the committed summary of
+    ``bench_equilibrated_stiffening.py`` (``results/stiffening_equilibrated_n<N>_...json``):
+    alpha_max of the ensemble curve at common strain (<tau~>(Gamma), <G~>(Gamma)) with its
+    bootstrap SE, of the mean G~ at common tau~, and per curve below z_iso. NaN if absent."""
+    out = {k: np.nan for k in ENSEMBLE} | {k + "_sem": np.nan for k in ENSEMBLE}
+    p = os.path.join(RESULTS, f"stiffening_equilibrated_n{n}_phieq{phi_eq:g}_phi{phi:g}.json")
+    if os.path.exists(p):
+        with open(p) as fh:
+            row = next((r for r in json.load(fh)["rows"] if r["kappa_m"] == kappa), {})
+        out |= {k: float(row.get(k, np.nan)) for k in out}
+        out["alpha_max_ensemble_sem"] = np.nan  # one number (no resampling in the summary)
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[256, 512, 1024])
@@ -110,6 +130,7 @@ def main():
                 cnt = int(np.isfinite(per[:, j]).sum())
                 row[name], row[name + "_sem"], row[name + "_n"] = m, se, cnt
                 row[name + "_values"] = [float(x) for x in per[:, j]]
+            row.update(ensemble(n, a.phi_eq, a.phi, k))
             rows.append(row)
             ens[(n, k)] = cs
     if not rows:
@@ -122,6 +143,12 @@ def main():
         return (fmt.format(r[name]) + (" +- " + fmt.format(se) if np.isfinite(se) else "")
                 + f" ({r[name + '_n']})")
 
+    def g(r, name):  # an ensemble value (no count), +- its SE where there is one
+        v, se = r.get(name, np.nan), r.get(name + "_sem", np.nan)
+        if not np.isfinite(v):
+            return "-"
+        return f"{v:.2f}" + (f" +- {se:.2f}" if np.isfinite(se) else "")
+
     md = ["# Stiffening curves vs N at phi_eq = %g -> phi = %g" % (a.phi_eq, a.phi), "",
           "Command: `python benchmarks/bench_finite_size.py --sizes "
           + " ".join(str(s) for s in a.sizes) + "`. Per N and kappa_m, mean +- SE over "
@@ -129,13 +156,15 @@ def main():
           "non-rattler contacts to the z_iso crossing (docstring).", "",
           "| N | kappa_m | packings | curves | alpha_max (paper) | Gamma_net | z_nr after the "
           "jump | decades net -> z_iso | secant exponent net -> z_iso | the same from the "
-          "step before the jump | largest window slope inside |",
-          "|---|---|---|---|---|---|---|---|---|---|---|"]
+          "step before the jump | largest window slope inside | alpha_max of the ensemble "
+          "curve at common strain (bootstrap SE) | alpha_max of the mean G~ at common tau~ |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['n']} | {r['kappa_m']:g} | {r['packings']} | {r['curves']} | "
                   f"{f(r, 'alpha_max')} | {f(r, 'Gamma_net', '{:.4f}')} | {f(r, 'z_net')} | "
                   f"{f(r, 'decades')} | {f(r, 'secant')} | {f(r, 'secant_pre')} | "
-                  f"{f(r, 'inner_max')} |")
+                  f"{f(r, 'inner_max')} | {g(r, 'alpha_max_strain_avg')} | "
+                  f"{g(r, 'alpha_max_ensemble')} |")
     md = "\n".join(md) + "\n"
     print(md)
     tag = f"_{a.tag}" if a.tag else ""
@@ -172,6 +201,42 @@ def main():
     out = os.path.join(RESULTS, f"finite_size{tag}.png")
     fig.savefig(out, dpi=130)
     print("figure:", out)
+    out = os.path.join(RESULTS, f"finite_size_alpha{tag}.png")
+    alpha_vs_n(rows, out)
+    print("figure:", out)
+
+
+def alpha_vs_n(rows, out):
+    """Exponents vs N, one panel per kappa_m > 0: alpha_max per curve (mean +- SE), of the
+    ensemble curve at common strain (+- bootstrap SE), per curve below z_iso, and the
+    network-regime secant; the paper's 3/2 and 2/3 as guides."""
+    import matplotlib.pyplot as plt
+    ks = sorted({r["kappa_m"] for r in rows if r["kappa_m"] > 0})
+    fig, axs = plt.subplots(1, len(ks), figsize=(4.6 * len(ks), 3.8), squeeze=False,
+                            sharey=True)
+    series = [("alpha_max", "alpha_max per curve", "o"),
+              ("alpha_max_strain_avg", "alpha_max of the ensemble curve", "s"),
+              ("alpha_max_below_iso", "alpha_max per curve, below z_iso", "^"),
+              ("secant", "secant, network -> z_iso", "D")]
+    for ax, k in zip(axs[0], ks):
+        sel = sorted((r for r in rows if r["kappa_m"] == k), key=lambda r: r["n"])
+        ns = np.array([r["n"] for r in sel], float)
+        for j, (name, lab, mk) in enumerate(series):
+            y = np.array([r.get(name, np.nan) for r in sel], float)
+            e = np.array([r.get(name + "_sem", np.nan) for r in sel], float)
+            ax.errorbar(ns * 1.04 ** (j - 1.5), y, yerr=np.where(np.isfinite(e), e, 0),
+                        fmt=mk + "-", ms=5, lw=1, capsize=3, label=lab)
+        for v, t in ((1.5, "3/2"), (2 / 3, "2/3")):
+            ax.axhline(v, color="k", ls=":", lw=1)
+            ax.text(ns.min() * 0.9, v + 0.03, t, fontsize=8)
+        ax.set(xscale="log", xlabel="N", title=f"kappa_m = {k:g}")
+        ax.set_xticks(ns, [str(int(x)) for x in ns])
+        ax.minorticks_off()
+    axs[0, 0].set_ylabel("exponent")
+    axs[0, 0].legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
