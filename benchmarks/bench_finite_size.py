@@ -136,18 +136,12 @@ def main():
     if not rows:
         sys.exit("no result files for any size")
 
-    def f(r, name, fmt="{:.2f}"):
-        if not np.isfinite(r[name]):
-            return "-"
-        se = r[name + "_sem"]
-        return (fmt.format(r[name]) + (" +- " + fmt.format(se) if np.isfinite(se) else "")
-                + f" ({r[name + '_n']})")
-
-    def g(r, name):  # an ensemble value (no count), +- its SE where there is one
-        v, se = r.get(name, np.nan), r.get(name + "_sem", np.nan)
+    def f(r, name, fmt="{:.2f}"):  # "value +- SE (count)"; no count for ensemble values
+        v, se, cnt = r.get(name, np.nan), r.get(name + "_sem", np.nan), r.get(name + "_n")
         if not np.isfinite(v):
             return "-"
-        return f"{v:.2f}" + (f" +- {se:.2f}" if np.isfinite(se) else "")
+        return (fmt.format(v) + (" +- " + fmt.format(se) if np.isfinite(se) else "")
+                + (f" ({cnt})" if cnt is not None else ""))
 
     md = ["# Stiffening curves vs N at phi_eq = %g -> phi = %g" % (a.phi_eq, a.phi), "",
           "Command: `python benchmarks/bench_finite_size.py --sizes "
@@ -163,8 +157,8 @@ def main():
         md.append(f"| {r['n']} | {r['kappa_m']:g} | {r['packings']} | {r['curves']} | "
                   f"{f(r, 'alpha_max')} | {f(r, 'Gamma_net', '{:.4f}')} | {f(r, 'z_net')} | "
                   f"{f(r, 'decades')} | {f(r, 'secant')} | {f(r, 'secant_pre')} | "
-                  f"{f(r, 'inner_max')} | {g(r, 'alpha_max_strain_avg')} | "
-                  f"{g(r, 'alpha_max_ensemble')} |")
+                  f"{f(r, 'inner_max')} | {f(r, 'alpha_max_strain_avg')} | "
+                  f"{f(r, 'alpha_max_ensemble')} |")
     md = "\n".join(md) + "\n"
     print(md)
     tag = f"_{a.tag}" if a.tag else ""
