@@ -40,7 +40,7 @@ sys.path.insert(0, HERE)
 from bench_equilibrate import analyse, load, positions  # noqa: E402
 from bench_stiffening import summarise, table  # noqa: E402
 
-from jaxcomposite import scan  # noqa: E402
+from jaxcomposite import io, scan  # noqa: E402
 from jaxcomposite.plots import plot_results_file  # noqa: E402
 
 RESULTS = os.path.join(HERE, "results")
@@ -92,6 +92,14 @@ def packings(seed, d, n_tau, spacing, milestone_states):
                                     tau_alpha_late=tau, production_over_tau=sw / tau,
                                     phi_J=float(r["phi_J"]))))
     return out
+
+
+def curves_done(path):
+    """(finished, expected) curves of a results file: finished runs vs the units of its spec
+    (the file is readable while a scan writes it)."""
+    with io.open_results(path, mode="r") as rs:
+        spec = rs.spec
+    return len(io.finished_runs(path)), sum(1 for _ in scan.units(scan.check_spec(spec)))
 
 
 def main():
@@ -191,6 +199,12 @@ def main():
                 scan._cached_packing(cache, pkey, ps, progress=True, hard_sphere=liquid)
                 scan.run_scan(spec, path, progress=True)
             if os.path.exists(path):
+                done, total = curves_done(path)
+                if done < total:  # a scan still running (or stopped): never summarised
+                    print(f"{ptag}: {done} of {total} curves in {path} (running or "
+                          "interrupted; rerun without --summarise-only to finish): left out",
+                          flush=True)
+                    continue
                 paths.append(path)
                 used.append(info)
     if not paths:
