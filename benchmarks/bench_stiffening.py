@@ -80,16 +80,18 @@ def summarise(paths, dim, a_grid=None):
     z_iso (per sample, then mean +- SE).
     """
     by_k: dict = {}
-    runs = [r for p in ([paths] if isinstance(paths, str) else paths) for r in io.iter_runs(p)]
-    for key, attrs, c in runs:
+    runs = [(i, r) for i, p in enumerate([paths] if isinstance(paths, str) else paths)
+            for r in io.iter_runs(p)]
+    for i, (key, attrs, c) in runs:
         c = {k: np.asarray(v, float) for k, v in c.items()}
-        # a curve: (sample seed, shear direction); tau and strain along the shear direction
+        # a curve: (results file, sample seed, shear direction) - files of one chain's
+        # milestone packings share the seed; tau and strain along the shear direction
         # (an L run stores the lab-frame signs: tau < 0 while it is sheared to -x)
-        curve = (int(attrs["seed"]), int(attrs.get("direction", 1)))
-        c["tau"], c["strain"] = curve[1] * c["tau"], curve[1] * c["strain"]
+        curve = (i, int(attrs["seed"]), int(attrs.get("direction", 1)))
+        c["tau"], c["strain"] = curve[2] * c["tau"], curve[2] * c["strain"]
         by_k.setdefault(float(attrs["kappa_m"]), []).append((curve, c))
-    jammed0 = {seed for seed, c in by_k.get(0.0, []) if _jammed_at_rest(c, dim)}
-    bare = {seed: c for seed, c in by_k.get(0.0, [])}  # kappa_m = 0 curve of each (sample, direction)
+    jammed0 = {cv for cv, c in by_k.get(0.0, []) if _jammed_at_rest(c, dim)}
+    bare = dict(by_k.get(0.0, []))  # the kappa_m = 0 curve of each (file, sample, direction)
     rows = []
     for k in sorted(by_k):
         alphas, highs, t_iso, peaks, z_peak, ratio, gsj, unconv = [], [], [], [], [], [], [], 0
@@ -100,7 +102,7 @@ def summarise(paths, dim, a_grid=None):
         xs, ys, ss, ts, gs, zs = [], [], [], [], [], []
         alphas_side = {"below": [], "above": []}  # alpha_max of points below / above z_iso
         n_max_above = 0  # curves whose whole-curve alpha_max window lies above z_iso
-        for seed, c in by_k[k]:
+        for cv, c in by_k[k]:
             tau, G = analysis.normalise(c["tau"]), analysis.normalise(c["G"])
             z, una = c["z_nr"], c["U_na2"]
             conv = c["converged"] > 0.5 if "converged" in c else np.ones(tau.shape, bool)
@@ -156,7 +158,7 @@ def summarise(paths, dim, a_grid=None):
                 below = ok & (z < 2 * dim) & (una > 0)
                 if below.any():
                     ratio.append(float(np.median(G[below] / (k * una[below] / 2))))  # G~
-                r0 = _ratio_to_bare(tau, G, ok & (z >= 2 * dim), bare.get(seed))
+                r0 = _ratio_to_bare(tau, G, ok & (z >= 2 * dim), bare.get(cv))
                 if np.isfinite(r0):
                     to_bare.append(r0)
             xs.append(tau[ok])
