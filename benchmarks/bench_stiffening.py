@@ -345,7 +345,8 @@ def main():
         spec.update(newton=a.newton, predict=a.newton != "lm")
     if a.refine_g_rtol is not None:
         spec.update(refine_g_rtol=a.refine_g_rtol)
-    tag = f"n{a.n}_s{a.samples}_phieq{a.phi_eq:g}_phi{a.phi:g}" + (f"_seed{a.seed}" if a.seed else "")
+    tag = (f"n{a.n}_s{a.samples}_phieq{a.phi_eq:g}_phi{a.phi:g}"
+           + (f"_seed{a.seed}" if a.seed else ""))
     tag += f"_{a.suffix}" if a.suffix else ""
     out_dir = os.path.join(HERE, "results")
     work = os.path.join(out_dir, "work")
