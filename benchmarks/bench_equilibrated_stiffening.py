@@ -98,8 +98,9 @@ def curves_done(path):
     """(finished, expected) curves of a results file: finished runs vs the units of its spec
     (the file is readable while a scan writes it)."""
     with io.open_results(path, mode="r") as rs:
-        spec = rs.spec
-    return len(io.finished_runs(path)), sum(1 for _ in scan.units(scan.check_spec(spec)))
+        spec, done = rs.spec, rs.finished_runs()
+    want = {u[4] for u in scan.units(scan.check_spec(spec))}  # the spec's run keys
+    return len(want & done), len(want)
 
 
 def main():

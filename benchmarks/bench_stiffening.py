@@ -87,9 +87,9 @@ def summarise(paths, dim, a_grid=None):
         # a curve: (results file, sample seed, shear direction) - files of one chain's
         # milestone packings share the seed; tau and strain along the shear direction
         # (an L run stores the lab-frame signs: tau < 0 while it is sheared to -x)
-        curve = (i, int(attrs["seed"]), int(attrs.get("direction", 1)))
-        c["tau"], c["strain"] = curve[2] * c["tau"], curve[2] * c["strain"]
-        by_k.setdefault(float(attrs["kappa_m"]), []).append((curve, c))
+        d = int(attrs.get("direction", 1))
+        c["tau"], c["strain"] = d * c["tau"], d * c["strain"]
+        by_k.setdefault(float(attrs["kappa_m"]), []).append(((i, int(attrs["seed"]), d), c))
     jammed0 = {cv for cv, c in by_k.get(0.0, []) if _jammed_at_rest(c, dim)}
     bare = dict(by_k.get(0.0, []))  # the kappa_m = 0 curve of each (file, sample, direction)
     rows = []
