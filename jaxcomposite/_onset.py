@@ -174,3 +174,91 @@ def network_regime(tau, G, z_nr, z_iso: float = 4.0):
 
     return NetworkRegime(float(tau[i]), float(z[i]), float(t_iso),
                          float(np.log10(t_iso / tau[i])), secant(i), secant(i - 1))
+
+
+class GranularBranch(NamedTuple):
+    tau_iso: float  #: stress where z_nr crosses z_iso (:func:`crossing_stress`)
+    alpha_first: float  #: fit over the first ``decades`` of stress above tau_iso
+    n_first: int
+    alpha_elastic: float  #: fit from the crossing to the first stress drop
+    n_elastic: int
+    decades_elastic: float  #: log10 of that window's stress range
+    strain_drop: float  #: strain of the last step before the first drop (NaN: no drop)
+    alpha_last: float  #: fit over the last ``decades`` of stress with z_nr >= z_iso
+    n_last: int
+
+
+def granular_branch(strain, tau, G, z_nr, z_iso: float = 4.0, decades: float = 1.0,
+                    drop_rtol: float = 0.0):
+    """Exponents of G ~ tau^alpha above isostaticity, in three windows along one path.
+
+    Above z_iso the paper's composites follow the kappa_m-independent granular curve
+    (Fig. 4c, e: alpha ~ 2/3, the shear hardening of jammed Hertzian packings, the
+    paper's Eq. 1 and Fig. S2, alpha_sh = 0.64; its ref. pan2023_pnas_n). Along a
+    quasi-static path that regime is first elastic loading of the shear-jammed network,
+    then plastic flow (stress drops): the slope of the last decade reached measures the
+    flow curve, not the hardening. The three windows, each a least-squares fit of log G
+    against log tau over the steps with z_nr >= z_iso (:func:`power_law_fit`):
+
+    - ``first``: tau_iso <= tau <= 10**decades tau_iso, right past the crossover;
+    - ``elastic``: from the first step with z_nr >= z_iso up to the last step before the
+      stress first falls, tau[j+1] < (1 - drop_rtol) tau[j] (the pre-yield branch);
+    - ``last``: the top ``decades`` of stress reached (deep in flow at large strain).
+
+    Args:
+        strain, tau, G, z_nr: (n,) along the path in step order (any common stress unit;
+            pass only relaxed steps).
+        z_iso: the isostatic contact number 2d.
+        decades: width of the first and last windows.
+        drop_rtol: relative stress decrease that counts as a drop.
+    Returns:
+        :class:`GranularBranch`; NaN exponents (n < 3 points) where a window is too short,
+        all NaN when z_nr never reaches z_iso or the path starts there (pre-jammed).
+        Where the path carries no stress before the network forms (kappa_m = 0:
+        tau = G = 0 below z_iso), tau_iso is the stress of the first step at z_iso.
+
+    Examples:
+        >>> g = np.linspace(0.0, 0.1, 101)[1:]
+        >>> tau = np.where(g < 0.05, 1e-6 * (g / 0.01) ** 3, 1e-6 * 125 * (g / 0.05) ** 2)
+        >>> tau[60] = 0.9 * tau[59]  # a stress drop at step 60
+        >>> z = np.where(g < 0.01, 3.0, 4.5)
+        >>> r = granular_branch(g, tau, tau ** (2 / 3), z)
+        >>> round(r.alpha_first, 9), round(r.alpha_elastic, 9), r.n_elastic
+        (0.666666667, 0.666666667, 51)
+        >>> round(r.strain_drop, 3), round(r.alpha_last, 9)
+        (0.06, 0.666666667)
+    """
+    strain = np.asarray(strain, float).ravel()
+    tau = np.asarray(tau, float).ravel()
+    G = np.asarray(G, float).ravel()
+    z = np.asarray(z_nr, float).ravel()
+    nan = GranularBranch(np.nan, np.nan, 0, np.nan, 0, np.nan, np.nan, np.nan, 0)
+    valid = np.isfinite(tau) & np.isfinite(G) & np.isfinite(z)
+    strain, tau, G, z = strain[valid], tau[valid], G[valid], z[valid]
+    jam = z >= z_iso
+    if not jam.any() or jam[0]:
+        return nan  # never isostatic, or pre-jammed
+    i0 = int(np.nonzero(jam)[0][0])
+    t_iso = crossing_stress(tau, z, z_iso)
+    if not np.isfinite(t_iso):  # unstressed until the network forms (kappa_m = 0)
+        t_iso = tau[i0] if tau[i0] > 0 else np.nan
+    if not np.isfinite(t_iso):
+        return nan
+    good = (tau > 0) & (G > 0)
+
+    def fit(sel, lo, hi):
+        f = power_law_fit(tau[sel], G[sel], lo, hi)
+        return (f.slope, f.n) if f.n >= 3 else (np.nan, int(f.n))
+
+    a1, n1 = fit(jam & good, t_iso, t_iso * 10**decades)
+    falls = np.nonzero(tau[i0 + 1:] < (1.0 - drop_rtol) * tau[i0:-1])[0]
+    j = i0 + int(falls[0]) if falls.size else tau.size - 1  # last step before the drop
+    pre = np.zeros(tau.size, bool)
+    pre[i0:j + 1] = True
+    pre &= jam & good
+    ae, ne = fit(pre, None, None)
+    top = tau[jam & good].max()
+    al, nl = fit(jam & good, top / 10**decades, top)
+    span = np.log10(tau[pre].max() / tau[pre].min()) if pre.any() else np.nan
+    return GranularBranch(float(t_iso), float(a1), n1, float(ae), ne, float(span),
+                          float(strain[j]) if falls.size else np.nan, float(al), nl)

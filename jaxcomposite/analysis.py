@@ -32,6 +32,8 @@ from ._ensemble import mean_sem as mean_sem
 from ._ensemble import strain_average as strain_average
 from ._onset import crossing_stress as crossing_stress
 from ._onset import first_crossing as first_crossing
+from ._onset import GranularBranch as GranularBranch
+from ._onset import granular_branch as granular_branch
 from ._onset import NetworkRegime as NetworkRegime
 from ._onset import network_regime as network_regime
 from ._onset import onset_strain as onset_strain

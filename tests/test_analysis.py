@@ -303,3 +303,65 @@ def test_network_regime_undefined_cases():
     assert np.isnan(short.tau_iso) and np.isnan(short.alpha)
     unrelaxed = an.network_regime(tau, np.array([1e-6, -1.0, 4e-6]), np.array([0, 3.5, 4.1]))
     assert all(np.isnan(unrelaxed))  # G <= 0 at the formation step: no start point
+
+
+def _hardening_path():
+    """A shear path: unjammed, crossing z_iso at step 10, G ~ tau^0.5 for one decade,
+    then tau^0.8 up to a stress drop after step 40, then flow with G ~ tau^0.3."""
+    g = np.linspace(1e-3, 0.2, 80)
+    tau = np.empty(80)
+    tau[:41] = 1e-7 * np.exp(np.linspace(-3.0, 12.0, 41))  # strictly rising
+    flow = 1e-7 * np.exp(12.0) * (1.0 + 0.02 * np.sin(np.arange(39)))
+    flow[0] = 0.5 * tau[40]  # the first drop
+    tau[41:] = flow
+    z = np.where(np.arange(80) < 10, 3.5, 4.2)
+    z[9] = 3.9  # crosses 4 between steps 9 and 10
+    t_iso = an.crossing_stress(tau, z, 4.0)
+    G = np.where(tau <= 10 * t_iso, tau**0.5, (10 * t_iso) ** 0.5 * (tau / (10 * t_iso)) ** 0.8)
+    G[41:] = 2e-5 * tau[41:] ** 0.3
+    return g, tau, G, z, t_iso
+
+
+def test_granular_branch_windows_against_polyfit():
+    g, tau, G, z, t_iso = _hardening_path()
+    r = an.granular_branch(g, tau, G, z)
+    assert r.tau_iso == pytest.approx(t_iso, rel=1e-14)
+    first = (z >= 4) & (tau >= t_iso) & (tau <= 10 * t_iso)
+    assert first.sum() >= 3 and r.n_first == first.sum()
+    assert r.alpha_first == pytest.approx(0.5, abs=1e-12)
+    elastic = np.zeros(80, bool)
+    elastic[10:41] = True  # the crossing step to the last step before the drop
+    ref = np.polyfit(np.log10(tau[elastic]), np.log10(G[elastic]), 1)[0]
+    assert r.n_elastic == 31 and r.alpha_elastic == pytest.approx(ref, rel=1e-10)
+    assert 0.5 < r.alpha_elastic < 0.8
+    assert r.strain_drop == pytest.approx(g[40], rel=1e-14)
+    assert r.decades_elastic == pytest.approx(np.log10(tau[40] / tau[10]), rel=1e-12)
+    top = tau[z >= 4].max()
+    last = (z >= 4) & (tau >= top / 10)
+    ref = np.polyfit(np.log10(tau[last]), np.log10(G[last]), 1)[0]
+    assert r.n_last == last.sum() and r.alpha_last == pytest.approx(ref, rel=1e-10)
+
+
+def test_granular_branch_drop_tolerance_and_undefined_cases():
+    g, tau, G, z, _ = _hardening_path()
+    dip = tau.copy()
+    dip[30] = dip[29] * (1 - 1e-4)  # a dip of 1e-4 inside the elastic branch
+    assert an.granular_branch(g, dip, G, z).strain_drop == pytest.approx(g[29])
+    assert an.granular_branch(g, dip, G, z, drop_rtol=1e-3).strain_drop == pytest.approx(g[40])
+    nojam = an.granular_branch(g, tau, G, np.full(80, 3.5))
+    pre = an.granular_branch(g, tau, G, np.full(80, 4.5))  # jammed at the first step
+    for r in (nojam, pre):
+        assert np.isnan(r.tau_iso) and np.isnan(r.alpha_elastic) and r.n_elastic == 0
+    rising = an.granular_branch(g[:41], tau[:41], G[:41], z[:41])  # no drop on the path
+    assert np.isnan(rising.strain_drop) and rising.n_elastic == 31
+    early = tau.copy()
+    early[11] = 0.5 * early[10]  # falls right after the crossing: too short to fit
+    r = an.granular_branch(g, early, G, z)
+    assert r.n_elastic == 1 and np.isnan(r.alpha_elastic)
+    bare_tau, bare_G = tau.copy(), G.copy()
+    bare_tau[:10] = bare_G[:10] = 0.0  # kappa_m = 0: no stress before the network forms
+    r = an.granular_branch(g, bare_tau, bare_G, z)
+    assert r.tau_iso == tau[10] and r.n_elastic == 31
+    bad = G.copy()
+    bad[20] = -1.0  # an unrelaxed step (G < 0) is skipped, not fitted
+    assert an.granular_branch(g, tau, bad, z).n_elastic == 30
