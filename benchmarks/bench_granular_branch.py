@@ -208,14 +208,19 @@ def main():
     figure(per_curve, ens, C.RESULTS / "granular_branch.png")
 
     def pm(r, key):
-        return f"{r[key]:.2f} +- {r[key + '_sem']:.2f}"
+        return f"{r[key]:.2f} +- {r[key + '_sem']:.2f}" if np.isfinite(r[key]) else "-"
+
+    def per(r, w):  # per curve, with the number of curves whose window has >= 3 steps
+        return f"{pm(r, w)} ({r[w + '_n']})"
 
     lines = ["# The granular branch above z_iso (phi_eq = 0.86 -> phi = 0.885)", "",
              f"Command: `python benchmarks/bench_granular_branch.py --n {' '.join(map(str, a.n))}"
              f" --n-boot {a.n_boot}` ({time.time() - t0:.0f} s; re-analysis of the committed "
              "result files).", "",
              "Exponents of G~ ~ tau~^alpha over steps with z_nr >= 4, per curve (mean +- SE) and "
-             "of the ensemble curve at fixed strain (bootstrap SE over curves). Windows: "
+             "of the ensemble curve at fixed strain (bootstrap SE over curves); in brackets the "
+             "curves whose window holds >= 3 relaxed steps (right after shear jamming at "
+             "kappa_m = 0 the stress rises by decades per step). Windows: "
              "first decade above the z_iso crossing; the elastic branch from the crossing to "
              "the first stress drop (median width in decades, median strain of the drop); the "
              "last decade reached. The paper: 2/3 (alpha_sh = 0.64).", "",
@@ -225,7 +230,7 @@ def main():
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['N']} | {r['packings']} | {r['kappa_m']:g} | {r['curves']} | "
-                     + " | ".join(f"{pm(r, w)} / {pm(r, 'ens_' + w)}" for w, _ in WINDOWS)
+                     + " | ".join(f"{per(r, w)} / {pm(r, 'ens_' + w)}" for w, _ in WINDOWS)
                      + f" | {r['decades_elastic']:.1f}, {r['strain_drop']:.3f} |")
     lines += ["", "![window exponents above z_iso](granular_branch.png)"]
     C.write_results("granular_branch", dict(rows=rows, n=a.n, n_boot=a.n_boot),
