@@ -25,7 +25,6 @@ results/granular_branch.{md,json,png}. Relaxed steps only, as in
 from __future__ import annotations
 
 import argparse
-import glob
 import os
 import sys
 import time
@@ -37,43 +36,30 @@ sys.path.insert(0, os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 
 import _common as C  # noqa: E402
+import bench_finite_size  # noqa: E402
 from bench_equilibrated_stiffening import curves_done  # noqa: E402
-from bench_stiffening import PAPER_ATOL  # noqa: E402
 
-from jaxcomposite import analysis, io  # noqa: E402
+from jaxcomposite import analysis  # noqa: E402
 
 WINDOWS = (("first", "first decade above z_iso"), ("elastic", "elastic branch to the first drop"),
            ("last", "last decade (flow)"))
 
 
-def files(n):
-    """The finished result files of the N-particle packings at phi = 0.885."""
-    pat = os.path.join(str(C.RESULTS), f"stiffening_equilibrated_n{n}_phieq0.86_phi0.885_s*.h5")
-    out = []
-    for p in sorted(glob.glob(pat)):
+def members_of(n):
+    """kappa_m -> [(|strain|, tau~, G~, z_nr)] of the relaxed steps of every curve of the
+    N-particle packings at phi = 0.885 (finished result files only; read as
+    ``bench_finite_size`` reads them), and the number of files."""
+    paths = []
+    for p in bench_finite_size.files(n, 0.86, 0.885):
         done, want = curves_done(p)
         if done == want:
-            out.append(p)
+            paths.append(p)
         else:
             C.log(f"{os.path.basename(p)}: {done} of {want} curves finished: left out")
-    return out
-
-
-def curves(paths):
-    """kappa_m -> [(strain, tau~, G~, z_nr)] of the relaxed steps of every curve."""
-    by_k = {}
-    for p in paths:
-        for _key, attrs, c in io.iter_runs(p):
-            c = {k: np.asarray(v, float) for k, v in c.items()}
-            d = int(attrs.get("direction", 1))  # along the shear direction
-            tau, G = analysis.normalise(d * c["tau"]), analysis.normalise(c["G"])
-            conv = c["converged"] > 0.5
-            if "mean_force" in c:
-                conv |= c["mean_force"] <= PAPER_ATOL
-            ok = conv & np.isfinite(tau) & np.isfinite(G)
-            by_k.setdefault(float(attrs["kappa_m"]), []).append(
-                (np.abs(c["strain"])[ok], tau[ok], G[ok], c["z_nr"][ok]))
-    return by_k
+    out = {k: [(np.abs(c["strain"])[c["ok"]], c["tau"][c["ok"]], c["G"][c["ok"]],
+                c["z"][c["ok"]]) for c in cs]
+           for k, cs in bench_finite_size.curves(paths).items()}
+    return out, len(paths)
 
 
 def ensemble(members):
@@ -194,14 +180,14 @@ def main():
     t0 = time.time()
     rows, ens, per_curve = [], {}, {}
     for n in a.n:
-        paths = files(n)
-        if not paths:
+        by_k, n_files = members_of(n)
+        if not n_files:
             C.log(f"N = {n}: no finished result files")
             continue
-        for k, members in sorted(curves(paths).items()):
+        for k, members in sorted(by_k.items()):
             if len(members) < 2:
                 continue
-            rows.append(dict(row(n, k, members, a.n_boot), packings=len(paths)))
+            rows.append(dict(row(n, k, members, a.n_boot), packings=n_files))
             ens[(n, k)] = ensemble(members)
             per_curve[(n, k)] = members
             C.log(f"N = {n}, kappa_m = {k:g}: {len(members)} curves done")
