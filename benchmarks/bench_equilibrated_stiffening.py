@@ -68,29 +68,38 @@ def packings(seed, d, n_tau, spacing, milestone_states):
 
     Default: the chain's current state (tag ``s<seed>``). With ``milestone_states``: every
     configuration bench_equilibrate kept at a milestone (tag ``s<seed>m<m>``) that lies
-    >= ``n_tau`` tau_alpha into production (the chain's late-half estimate now) and
+    >= ``n_tau`` tau_alpha into production (the chain's estimate now) and
     >= ``spacing`` tau_alpha after the previous one taken, in the tau_alpha the chain had
     when that milestone was measured (so the set does not change as the chain grows and
     its estimate drifts), so that the packings of one chain are decorrelated liquids.
-    ``record`` has the keys :func:`positions` reads."""
-    tau = float(analyse(d)[4])
+    ``record`` has the keys :func:`positions` reads. tau_alpha is the late-half estimate;
+    a chain too short for one (the second half's origins have not decorrelated yet) uses
+    the all-origins estimate, as bench_equilibrate's milestones do (``tau_alpha_estimate``
+    in ``info`` says which; all origins include the ageing right after growth, so it is
+    the smaller one and production / tau_alpha an upper bound)."""
+    r = analyse(d)
+    tau_late = float(r[4])
+    late = np.isfinite(tau_late)
+    tau = tau_late if late else float(r[2])
+    est = dict(tau_alpha_late=tau_late, tau_alpha=tau,
+               tau_alpha_estimate="late half" if late else "all origins")
     if not milestone_states:
         prod = float(d["sweeps"])
         return [(f"s{seed}", d, dict(seed=seed, tag=f"s{seed}", production_sweeps=prod,
-                                     tau_alpha_late=tau, production_over_tau=prod / tau))]
+                                     production_over_tau=prod / tau, **est))]
     out, last = [], -np.inf
-    for m, r in sorted(d["milestones"].items(), key=lambda kv: float(kv[1]["sweeps"])):
-        sw = float(r["sweeps"])
+    for m, ms in sorted(d["milestones"].items(), key=lambda kv: float(kv[1]["sweeps"])):
+        sw = float(ms["sweeps"])
         if (f"state@{m}_s" not in d or sw < n_tau * tau
-                or sw - last < spacing * float(r["tau_alpha"])):
+                or sw - last < spacing * float(ms["tau_alpha"])):
             continue
         last = sw
         ptag = f"s{seed}m{m}"
         rec = dict(D=d["D"], L=d["L"], s=d[f"state@{m}_s"], lab=d[f"state@{m}_lab"],
-                   sweeps=np.float64(sw), milestones={m: r})
+                   sweeps=np.float64(sw), milestones={m: ms})
         out.append((ptag, rec, dict(seed=seed, tag=ptag, production_sweeps=sw,
-                                    tau_alpha_late=tau, production_over_tau=sw / tau,
-                                    phi_J=float(r["phi_J"]))))
+                                    production_over_tau=sw / tau,
+                                    phi_J=float(ms["phi_J"]), **est)))
     return out
 
 
@@ -222,7 +231,8 @@ def main():
     md = table(rows, "equilibrated_" + tag, wall)
     chains = "\n".join(
         f"- {u.get('tag', 's' + str(u['seed']))}: production {u['production_sweeps']:.3g} sweeps, "
-        f"tau_alpha (late half) {u['tau_alpha_late']:.3g}, "
+        f"tau_alpha ({u.get('tau_alpha_estimate', 'late half')}) "
+        f"{u.get('tau_alpha', u['tau_alpha_late']):.3g}, "
         f"{u['production_over_tau']:.1f} tau_alpha"
         + (f", phi_J {u['phi_J']:.5f}" if "phi_J" in u else "") for u in used)
     what = ("configurations kept at the chains' milestones, >= "
