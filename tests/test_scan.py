@@ -303,3 +303,45 @@ def test_parts_partition_packings_and_merge_to_the_single_run(reference, tmp_pat
         run_scan(SPEC, out, part=(2, 2))
     with pytest.raises(FileNotFoundError, match="part"):
         merge_parts(str(tmp_path / "none.h5"), 2)
+
+
+def test_host_curve_path_records_the_common_strains_on_every_curve(reference, tmp_path):
+    """curve = "host": each curve is shear_curve_host on the common strains (the log
+    schedule's and every multiple of common_dgamma), landed on exactly, so the samples of an
+    ensemble share them; the same curve by hand equals the stored one."""
+    from jaxcomposite.protocols import shear_curve_host
+    from jaxcomposite.scan import common_strains, host_schedule
+
+    for bad in (dict(stress_step=0.1), dict(common_dgamma=1e-3), dict(curve="fast")):
+        with pytest.raises(ValueError, match=rf"\b{next(iter(bad))}\b"):
+            check_spec(dict(SPEC, **bad))  # the schedule keys need curve = "host"
+    with pytest.raises(ValueError, match="common_dgamma"):
+        check_spec(dict(SPEC, curve="host", common_dgamma=0.1))
+    spec = dict(SPEC, kappa_m=[1e-5], directions=[1], curve="host", common_dgamma=2e-3,
+                stress_step=0.2, save_states=[0, 2])
+    s = check_spec(spec)
+    grid = common_strains(s)
+    want = np.union1d(pr.log_schedule(1e-4, 1e-2, 3)[1:], 2e-3 * np.arange(1, 5))
+    np.testing.assert_allclose(grid, want, rtol=1e-15)
+    assert host_schedule(s).common == tuple(grid) and host_schedule(s).stress_step == 0.2
+    path = str(tmp_path / "host.h5")
+    _with_cache(reference, path)
+    run_scan(spec, path, batched=False)
+    runs = list(io.iter_runs(path))
+    assert len(runs) == 2
+    for _, _, c in runs:
+        g = np.abs(c["strain"])
+        assert np.all(c["converged"] == 1)
+        assert np.all(np.isin(grid, g))  # exactly, not to a tolerance
+    cached = sorted(f for f in os.listdir(path + ".cache") if f.endswith("_s0.h5"))
+    packing = io.load_state(os.path.join(path + ".cache", cached[0]), "uncured")
+    ref, saved, _ = shear_curve_host(cure(packing, 1e-5), schedule=host_schedule(s),
+                                     save_at=(), save_strains=[0.0, grid[1]])
+    c = next(c for k, _, c in runs if "/s0/" in k)
+    for name in ("strain", "tau", "G", "z_nr"):
+        np.testing.assert_array_equal(c[name], np.asarray(ref[name]))
+    assert [int(np.abs(ref["strain"][k]) == g) for k, g in zip([k for k, _ in saved],
+                                                            [0.0, grid[1]])] == [1, 1]
+    with io.open_results(path, mode="r") as store:
+        r = store.read_run(next(k for k, _, _ in runs if "/s0/" in k))
+        assert [k for k, _ in r.states] == [k for k, _ in saved]

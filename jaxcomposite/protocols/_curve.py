@@ -22,7 +22,9 @@ step raises tau by at most ~stress_step (10 points per half decade of stress at 
 than stress_step |tau|, e.g. a stress drop; z_nr jumping by more than ``dz``; a relaxation
 that needed more than ``hard_steps`` Newton steps) the next step is at most
 ``event_factor`` times the last. Steps never go below ``dgamma_min``. The first point
-(strain 0) is the relaxed start; then strain_min, and on to strain_max. With explicit
+(strain 0) is the relaxed start; then strain_min, and on to strain_max. Strains in
+``Schedule.common`` are landed on exactly (:meth:`Schedule.land`), so the curves of an
+ensemble share them and can be averaged at fixed strain. With explicit
 ``strains`` the steps are those strains, split into steps of at most ``dgamma_max`` (the
 path of :func:`jaxcomposite.protocols.shear_curve`), every step recorded.
 """
@@ -67,6 +69,7 @@ class Schedule(NamedTuple):
     target_steps: int = 32
     predict_tol: float = 1.0
     max_halvings: int = 4
+    common: tuple = ()
 
     def check(self) -> "Schedule":
         if not 0 < self.strain_min < self.strain_max:
@@ -84,7 +87,20 @@ class Schedule(NamedTuple):
                              f"{self.event_factor}")
         if not self.dgamma_min <= self.dgamma_max:
             raise ValueError("schedule.dgamma_min: must be <= dgamma_max")
-        return self
+        c = np.asarray(self.common, np.float64)
+        if c.ndim != 1 or np.any(c <= 0) or np.any(np.diff(c) <= 0):
+            raise ValueError("schedule.common: must be strictly increasing strains > 0")
+        return self._replace(common=tuple(float(x) for x in c))
+
+    def land(self, g: float, dg: float) -> tuple[float, float | None]:
+        """(dg, the common strain it lands on or None): a step from strain ``g`` shortened
+        so that it does not pass the next strain of ``common`` (the strains every curve of
+        an ensemble records, for averages at fixed strain), or lengthened by at most 25 %
+        to reach it instead of leaving a sliver."""
+        for c in self.common:
+            if c > g * (1 + 1e-12) + 1e-300:
+                return (c - g, c) if c - g <= 1.25 * dg else (dg, None)
+        return dg, None
 
     @staticmethod
     def has_tangent(row: dict) -> bool:
@@ -263,7 +279,7 @@ def _start(state, nl, u, dg, direction, row, schedule, adapt):
 def shear_curve_host(state: State, strains=None, direction: int = 1,
                      schedule: Schedule = Schedule(), params: RelaxParams | None = None,
                      backend: str = "auto", strain_max: float | None = None,
-                     dense_max: int = 128, skin: float = 0.3, save_at=(0, -1),
+                     dense_max: int = 128, skin: float = 0.3, save_at=(0, -1), save_strains=(),
                      return_stats: bool = False, progress: bool = False):
     """Quasi-static simple shear of ``state`` on the host path (see the module docstring).
 
@@ -273,7 +289,9 @@ def shear_curve_host(state: State, strains=None, direction: int = 1,
         stress-placed :class:`Schedule`; direction: +1 or -1; strain_max: overrides
         ``schedule.strain_max``; backend: the factorisation
         (:func:`jaxcomposite.mechanics.factorisation`); save_at: row indices (negative from
-        the end) whose states are returned; progress: print a line per point.
+        the end) whose states are returned; save_strains: also the states at these
+        strains (|Gamma|, e.g. points of ``schedule.common``); progress: print a line per
+        point.
     Returns:
       (curves: dict of 1-D arrays with CURVE_KEYS + EXTRA_KEYS, [(row, State)], final
       State), and with ``return_stats`` a dict of counters (newton_steps, factorisations,
@@ -308,12 +326,14 @@ def shear_curve_host(state: State, strains=None, direction: int = 1,
         else:
             dg = min(schedule.next_step(g, _along(row, direction), _along(prev, direction),
                                         last_dg, event, ns), g_end - g)
-        start, nl, dg = _start(state, nl, u, dg, direction, _along(row, direction),
-                               schedule, targets is None)
+        dg, on = schedule.land(g, dg) if targets is None else (dg, None)
+        start, nl, dg_taken = _start(state, nl, u, dg, direction, _along(row, direction),
+                                     schedule, targets is None)
+        on, dg = (on if dg_taken == dg else None), dg_taken
         fb0 = mini.stats["fallback_iterations"] + mini.stats["fire_iterations"]
         state, nl, ok, ns = mini.relax(start, nl)
         new, u = measure_point(state, nl, mini)
-        g += dg
+        g = on if on is not None else g + dg
         new.update(strain=direction * g, converged=ok, newton_steps=ns,
                    iterations=mini.stats["fallback_iterations"] + mini.stats["fire_iterations"]
                    - fb0)
@@ -325,7 +345,11 @@ def shear_curve_host(state: State, strains=None, direction: int = 1,
             print(f"shear: strain {g:.4e} tau {row['tau']:.3e} G {row['G']:.3e} z_nr "
                   f"{row['z_nr']:.2f} newton {ns} converged {ok} {mini.stats}", flush=True)
     curves = {k: np.asarray([r[k] for r in rows]) for k in CURVE_KEYS + EXTRA_KEYS}
-    idx = sorted({k % len(rows) for k in save_at})
+    idx = {k % len(rows) for k in save_at}
+    at = np.abs(curves["strain"])
+    for g_s in save_strains:  # rows at those strains (a common strain is landed on exactly)
+        idx |= set(np.flatnonzero(np.abs(at - g_s) <= 1e-9 * max(g_s, 1e-300)).tolist())
+    idx = sorted(idx)
     saved = [(k, states[k]) for k in idx]
     if return_stats:
         return curves, saved, state, dict(mini.stats, points=len(rows))

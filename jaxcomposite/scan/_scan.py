@@ -29,12 +29,25 @@ files written before they existed keep their identity)::
 
 They override the ``ctx`` given to :func:`run_scan`.
 
-Schedule key (optional, stored only when given, like the solver keys)::
+    curve = "refine"        the curve path: "refine" (the log schedule with refinement,
+                            any backend, batched on accelerators) or "host" (the host
+                            trust-region Newton of shear_curve_host, one curve at a time,
+                            CPU: stress-placed points between the common strains below;
+                            refine_depth, refine_g_rtol and predict do not apply)
+
+Schedule keys (optional, stored only when given, like the solver keys)::
 
     refine_g_rtol = 0.5     relative jump of G between two points that halves the interval
                             (Refine.g_rtol). alpha_max fits need >= 4 points per half
                             decade of stress; at G ~ tau^(3/2) that takes
                             refine_g_rtol <= 0.4 (0.5 leaves ~2.5 points per half decade).
+    stress_step = 0.1       curve = "host": relative stress rise per step in the
+                            stiffening regime (Schedule.stress_step; 0.1 ~ 11 points per
+                            half decade of stress), in (0, 1]
+    common_dgamma = 0.0     curve = "host": every curve also records at each multiple of
+                            this strain (besides the log schedule's strains), so that an
+                            ensemble can be averaged at fixed strain (common_strains), in
+                            [0, 0.05]
 """
 
 from __future__ import annotations
@@ -54,8 +67,9 @@ from ..mechanics._state import State
 from ..prepare._cure import cure
 from ..prepare._pipeline import PrepareSpec, hard_sphere_stage, prepare, write_prepared
 from ..protocols._schedule import log_schedule
+from ..protocols._curve import shear_curve_host
 from ._spec import (DEFAULTS, DEMO_SPEC, SCHEDULE_KEYS, SOLVER_KEYS,  # noqa: F401
-                    _prep_spec, check_spec, load_spec, schedule_refine)
+                    _prep_spec, check_spec, host_schedule, load_spec, schedule_refine)
 
 
 class Unit(NamedTuple):
@@ -233,8 +247,16 @@ def _run_group(us, is_zero, packing, plan, ctx, batch_curves, ndev, write, progr
     """Shear every curve of one group (:func:`_group`) from its uncured ``packing``: one by
     one (kappa_m = 0, a single curve, unbatched runs, post-cure pure shear), else as one
     vmapped batch over kappa_m, sharded over ``ndev`` local devices."""
-    strains, save, refine, dgamma_max = plan
+    strains, save, refine, dgamma_max, host = plan
     ps, d = us[0].prep, us[0].direction
+    if host is not None:  # host trust-region Newton, stress-placed points, one by one
+        for u in us:
+            state = _post(cure(packing, u.kappa_m), ps, ctx)
+            c, sv, _ = shear_curve_host(state, direction=d, schedule=host, params=ctx.params,
+                                        save_at=(), save_strains=[strains[k] for k in save],
+                                        progress=progress)
+            write(u, c, sv)
+        return
     if is_zero or len(us) == 1 or not batch_curves or ps.post_pure_shear:
         for u in us:  # each curve is written as soon as it is finished
             state = _post(cure(packing, u.kappa_m), ps, ctx)
@@ -282,7 +304,7 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
     out = part_path(out, (p_idx, p_cnt))
     strains = log_schedule(s["strain_min"], s["strain_max"], s["strain_points"])
     save = sorted({i % len(strains) for i in s["save_states"]})
-    plan = (strains, save, schedule_refine(s), s["dgamma_max"])
+    plan = (strains, save, schedule_refine(s), s["dgamma_max"], host_schedule(s))
     cache = out + ".cache"
     os.makedirs(cache, exist_ok=True)
     todo = _my_units(s, p_idx, p_cnt)

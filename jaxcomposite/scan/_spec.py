@@ -12,7 +12,8 @@ from collections import Counter
 import numpy as np
 
 from ..prepare._pipeline import PrepareSpec, validate
-from ..protocols._schedule import Refine
+from ..protocols._curve import Schedule
+from ..protocols._schedule import Refine, log_schedule
 
 DEFAULTS = dict(
     dim=2, n=256, samples=4, seed=0, phi_eq=[0.80], phi=[0.84], kappa_m=[0.0, 1e-6],
@@ -21,10 +22,12 @@ DEFAULTS = dict(
     strain_points=30, dgamma_max=2e-3, hs_sweeps=2000, save_states=[0, -1], refine_depth=2,
 )
 
-#: optional solver keys (defaults: RelaxParams.newton_method, Context.predict)
-SOLVER_KEYS = ("newton", "predict")
-#: optional schedule keys (default: Refine.g_rtol)
-SCHEDULE_KEYS = ("refine_g_rtol",)
+#: optional solver keys (defaults: RelaxParams.newton_method, Context.predict, "refine")
+SOLVER_KEYS = ("newton", "predict", "curve")
+#: optional schedule keys (defaults: Refine.g_rtol, Schedule.stress_step, no linear grid)
+SCHEDULE_KEYS = ("refine_g_rtol", "stress_step", "common_dgamma")
+#: the curve paths of the ``curve`` key
+CURVES = ("refine", "host")
 
 #: The embedded default of ``jaxcomposite demo``: a small 2D stiffening scan (4 curves),
 #: relaxed with the damped Newton stage (sparse factorisations on CPU; timings in
@@ -53,6 +56,15 @@ def check_spec(spec: dict) -> dict:
         raise ValueError(f"scan spec: newton must be 'line' or 'lm', got {s['newton']!r}")
     if "predict" in s and not isinstance(s["predict"], bool):
         raise ValueError(f"scan spec: predict must be true or false, got {s['predict']!r}")
+    if "curve" in s and s["curve"] not in CURVES:
+        raise ValueError(f"scan spec: curve must be one of {list(CURVES)}, got {s['curve']!r}")
+    for k, lo, hi in (("stress_step", 0.0, 1.0), ("common_dgamma", 0.0, 0.05)):
+        v = s.get(k)
+        if k in s and (isinstance(v, bool) or not isinstance(v, (int, float))
+                       or not (lo < v <= hi or (k == "common_dgamma" and v == 0))):
+            raise ValueError(f"scan spec: {k} must be a number in ({lo:g}, {hi:g}], got {v!r}")
+        if k in s and s.get("curve", "refine") != "host":
+            raise ValueError(f"scan spec: {k} applies to curve = \"host\" only")
     if "refine_g_rtol" in s:
         v = s["refine_g_rtol"]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 2:
@@ -105,6 +117,32 @@ def schedule_refine(s: dict) -> Refine:
     optional refine_g_rtol)."""
     return Refine(depth=s["refine_depth"], g_rtol=float(s.get("refine_g_rtol",
                                                               Refine().g_rtol)))
+
+
+def common_strains(s: dict) -> np.ndarray:
+    """The strains every curve of a checked spec records (> 0, increasing): the log
+    schedule's (strain_min .. strain_max, strain_points) and, with ``common_dgamma`` > 0,
+    every multiple of it below strain_max. With ``curve = "host"`` the stress-placed
+    points of each curve lie between them."""
+    g = log_schedule(s["strain_min"], s["strain_max"], s["strain_points"])[1:]
+    h = float(s.get("common_dgamma", 0.0))
+    if h > 0:
+        lin = h * np.arange(1, int(np.floor(s["strain_max"] / h * (1 - 1e-12))) + 1)
+        g = np.union1d(g, lin)
+    return g
+
+
+def host_schedule(s: dict):
+    """The :class:`~jaxcomposite.protocols.Schedule` of a checked spec with
+    ``curve = "host"`` (strain_min, strain_max, dgamma_max, stress_step, common strains),
+    else None."""
+    if s.get("curve", "refine") != "host":
+        return None
+    kw = dict(strain_min=float(s["strain_min"]), strain_max=float(s["strain_max"]),
+              dgamma_max=float(s["dgamma_max"]), common=tuple(common_strains(s)))
+    if "stress_step" in s:
+        kw["stress_step"] = float(s["stress_step"])
+    return Schedule(**kw).check()
 
 
 EXAMPLE_SPEC = "examples/scan_n512_lm.toml"

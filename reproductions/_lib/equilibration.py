@@ -7,7 +7,9 @@ growth, a short tuned equilibration, then production with the step frozen) advan
 chunks of ``chunk_sweeps``; after every chunk the chain (``diagnostics.chain``, continued
 exactly with ``start=``) and the unwrapped displacement of every particle since the
 production start are saved atomically to ``<data>/<chains>/n<N>_phi<phi_eq>_s<seed>.npz``,
-so an interrupted run resumes where it stopped and loses no finished chunk.
+so an interrupted run resumes where it stopped and loses no finished chunk. The sampler is
+the config's ``sampler`` / ``sampler_options`` (default the checkerboard swap kernel;
+``"ecmc"``: event chains + swaps), ``workers`` host threads (0: every core).
 
 Decorrelation: F_s(k = 2 pi / <D>, dt) with the centre-of-mass drift removed, averaged
 over chunk boundaries as time origins; tau_alpha = the first lag where it falls below 1/e.
@@ -121,6 +123,14 @@ def positions(d):
     return pos
 
 
+def _sampler(a):
+    """Keyword arguments naming the sampler of the config (the checkerboard kernel shows a
+    progress bar; the event-chain sampler has none)."""
+    if a.sampler == "checkerboard":
+        return dict(progress=True)
+    return dict(sampler=a.sampler, sampler_options=dict(a.sampler_options) or None)
+
+
 def advance(a, folder, n, seeds, deadline):
     """Advance the chains of one N until each covers n_tau tau_alpha (or max_sweeps, or
     the deadline); measure at milestones. Returns the per-seed records."""
@@ -163,7 +173,7 @@ def advance(a, folder, n, seeds, deadline):
         if fresh:  # growth + tuned equilibration; the chain's production starts here
             res = hard_sphere_liquids(fresh, [dias[s] for s in fresh], a.phi_eq, 2,
                                       n_sweeps=1, n_equil_sweeps=a.equil_sweeps,
-                                      workers=a.workers or None, progress=True)
+                                      workers=a.workers or None, **_sampler(a))
             for s, (pos, cell, dg) in zip(fresh, res, strict=True):
                 ch = dg.chain
                 recs[s] = dict(D=dias[s], L=np.float64(cell[0, 0]),
@@ -178,10 +188,12 @@ def advance(a, folder, n, seeds, deadline):
         t0 = time.perf_counter()
         res = hard_sphere_liquids(
             todo, [dias[s] for s in todo], a.phi_eq, 2, n_sweeps=a.chunk_sweeps,
-            workers=a.workers or None,
+            workers=a.workers or None, **_sampler(a),
             start=[HSChain(recs[s]["s"], recs[s]["lab"], float(recs[s]["delta"]),
                            recs[s]["rng"]) for s in todo])
         wall = time.perf_counter() - t0
+        if a.sampler == "ecmc":  # one chain per worker thread: a chain's share of the call
+            wall /= math.ceil(len(todo) / (a.workers or os.cpu_count() or 1))
         for s, (pos, cell, dg) in zip(todo, res, strict=True):
             d, ch = recs[s], dg.chain
             assert dg.n_overlaps == 0, (n, s)
@@ -203,7 +215,8 @@ def advance(a, folder, n, seeds, deadline):
 
 
 TOP = dict(phi_eq=None, chains="chains", phi_test=0.885, phi_sj=0.880, dphi=2e-3,
-           dgamma=2e-3, n_bisect=6, equil_sweeps=20000, hours=24.0, workers=0, size=None)
+           dgamma=2e-3, n_bisect=6, equil_sweeps=20000, hours=24.0, workers=0, size=None,
+           sampler="checkerboard", sampler_options={})
 SIZE = dict(n=None, seeds=None, n_tau=10.0, chunk_sweeps=500_000, max_sweeps=2e8,
             milestones=[1, 3, 10], gamma_sj=True)
 
