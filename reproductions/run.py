@@ -1,7 +1,7 @@
 """Run one reproduction from its folder's ``config.toml`` and write its page.
 
     python reproductions/run.py reproductions/<experiment> [--summarise-only]
-                                [--data DIR] [--out DIR]
+                                [--data DIR] [--out DIR] [--part I/N]
 
 Computes whatever the configuration asks for that the data root does not hold yet
 (finished curves, samples and chain chunks are kept: a rerun resumes), then re-analyses
@@ -10,6 +10,8 @@ the data and rewrites the generated block of ``<experiment>/README.md``, its
 is there (unfinished scans are left out, with a message). ``--data`` reads and writes data
 under DIR instead of the repository's ``data/`` (an empty DIR: a run from scratch);
 ``--out`` writes the page, figures and ``work/`` files to DIR instead of the folder.
+``--part I/N`` (state_point) computes only every N-th packing from the I-th on, so that
+N processes share a set; a last ``--summarise-only`` run writes the page.
 """
 
 from __future__ import annotations
@@ -47,7 +49,17 @@ def main(argv=None):
                     help="compute nothing; analyse the data that is there")
     ap.add_argument("--data", default=None, help="data root (default: the repository's data/)")
     ap.add_argument("--out", default=None, help="output folder (default: the experiment folder)")
+    ap.add_argument("--part", default=None, metavar="I/N",
+                    help="compute only the I-th of N shares of the samples (0 <= I < N; "
+                         "state_point), so that N processes share the work; then rerun "
+                         "with --summarise-only for the page")
     a = ap.parse_args(argv)
+    part = None
+    if a.part is not None:
+        i, _, n = a.part.partition("/")
+        if not (i.isdigit() and n.isdigit() and 0 <= int(i) < int(n)):
+            ap.error(f"--part: must be I/N with 0 <= I < N, got {a.part!r}")
+        part = (int(i), int(n))
     folder = Path(a.folder).resolve()
     cfg_path = folder / "config.toml"
     if not cfg_path.is_file():
@@ -57,12 +69,15 @@ def main(argv=None):
     name = cfg.pop("experiment", None)
     if name not in EXPERIMENTS:
         ap.error(f"{cfg_path}: experiment must be one of {sorted(EXPERIMENTS)}, got {name!r}")
+    if part is not None and name != "state_point":
+        ap.error(f"--part: only the state_point experiment splits its samples, not {name!r}")
     where = common.Where(folder=folder,
                          data=Path(a.data).resolve() if a.data else common.DATA,
                          out=Path(a.out).resolve() if a.out else folder,
-                         summarise_only=a.summarise_only)
+                         summarise_only=a.summarise_only, part=part)
     command = "python reproductions/run.py " + os.path.relpath(folder, common.REPO) + (
         " --summarise-only" if a.summarise_only else "") + (
+        f" --part {a.part}" if a.part else "") + (
         f" --data {a.data}" if a.data else "") + (f" --out {a.out}" if a.out else "")
     t0 = time.perf_counter()
     page = EXPERIMENTS[name](cfg, where)

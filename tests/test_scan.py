@@ -326,10 +326,12 @@ def test_host_curve_path_records_the_common_strains_on_every_curve(reference, tm
     assert host_schedule(s).common == tuple(grid) and host_schedule(s).stress_step == 0.2
     path = str(tmp_path / "host.h5")
     _with_cache(reference, path)
-    run_scan(spec, path, batched=False)
+    run_scan(spec, path, batched=False, attrs=dict(chain_seed=7, packing="s7m2", seed=99))
     runs = list(io.iter_runs(path))
     assert len(runs) == 2
-    for _, _, c in runs:
+    for _, a, c in runs:
+        # extra run attributes name the sample; the spec's own (seed) take precedence
+        assert a["chain_seed"] == 7 and a["packing"] == "s7m2" and a["seed"] in (0, 1)
         g = np.abs(c["strain"])
         assert np.all(c["converged"] == 1)
         assert np.all(np.isin(grid, g))  # exactly, not to a tolerance
@@ -345,3 +347,20 @@ def test_host_curve_path_records_the_common_strains_on_every_curve(reference, tm
     with io.open_results(path, mode="r") as store:
         r = store.read_run(next(k for k, _, _ in runs if "/s0/" in k))
         assert [k for k, _ in r.states] == [k for k, _ in saved]
+
+
+def test_cached_packing_creates_its_cache_folder_and_reads_it_back(tmp_path):
+    """A packing cached into a folder that does not exist yet (a fresh result file's
+    ``.cache``) is written there and read back equal; a second call prepares nothing."""
+    from jaxcomposite.prepare import PrepareSpec, cell_for_phi, sample_diameters
+    from jaxcomposite.scan import cached_packing
+
+    ps = PrepareSpec(dim=2, n=32, phi_eq=0.6, phi=0.86, dphi_max=0.05)
+    dia = sample_diameters(ps.seed, ps.n, ps.dim)
+    cell = np.asarray(cell_for_phi(dia, ps.phi_eq, ps.dim))
+    liquid = np.random.default_rng(0).uniform(0, 1, (32, 2)) @ cell.T
+    cache = tmp_path / "new" / "R.h5.cache"
+    a = cached_packing(str(cache), "k", ps, hard_sphere=(liquid, dia, cell))
+    assert len(os.listdir(cache)) == 1
+    b = cached_packing(str(cache), "k", ps, hard_sphere=None)  # read back, no Monte Carlo
+    np.testing.assert_array_equal(np.asarray(a.positions), np.asarray(b.positions))

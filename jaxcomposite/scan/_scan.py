@@ -126,6 +126,7 @@ def cached_packing(cache_dir, prep_key: str, prep: PrepareSpec, progress: bool =
     if os.path.exists(path):
         return io.load_state(path, "uncured")
     prepped = prepare(prep, progress=progress, hard_sphere=hard_sphere)
+    os.makedirs(cache_dir, exist_ok=True)  # the cache folder is the scan's own
     write_prepared(path, prepped, prep)  # temporary + atomic rename
     return prepped.uncured
 
@@ -226,11 +227,11 @@ def _group(remaining: list) -> dict:
     return groups
 
 
-def _writer(store, bar):
+def _writer(store, bar, extra_attrs=None):
     """``write(unit, curves, saved)``: one finished curve into the result file."""
     def write(u, curves, saved):
         ps_ = u.prep
-        attrs = dict(kappa_m=u.kappa_m, phi=ps_.phi, phi_eq=ps_.phi_eq, seed=ps_.seed,
+        attrs = dict(extra_attrs or {}, kappa_m=u.kappa_m, phi=ps_.phi, phi_eq=ps_.phi_eq, seed=ps_.seed,
                      dim=ps_.dim, n=ps_.n, direction=u.direction, pure_shear=ps_.pure_shear,
                      pre_shear=ps_.pre_shear, train_amplitude=ps_.train_amplitude,
                      train_cycles=ps_.train_cycles,
@@ -278,7 +279,8 @@ def _run_group(us, is_zero, packing, plan, ctx, batch_curves, ndev, write, progr
 
 
 def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.Context(),
-             batched: bool | str = "auto", part=None, shard: bool = True):
+             batched: bool | str = "auto", part=None, shard: bool = True,
+             attrs: dict | None = None):
     """Run (or resume) a scan, writing one result group per finished curve to ``out``.
 
     With ``batched`` the kappa_m > 0 curves of one packing and direction run as one
@@ -296,6 +298,10 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
     and writes its own file
     :func:`part_path` (``R.part{i}of{n}.h5``); :func:`merge_parts` (or ``jaxcomposite
     scan SPEC --merge N``) joins them. Every part resumes on its own.
+
+    ``attrs``: extra run attributes written on every run of this call (e.g. where its
+    sample came from: ``chain_seed``, ``milestone``, ``phi_J``); the spec's own attributes
+    (kappa_m, phi, seed, ...) take precedence. Not part of the spec.
     """
     s = check_spec(spec)
     ctx = solver_context(s, ctx)
@@ -322,7 +328,7 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
             preps = {(u.prep_key, u.prep.seed): (u.prep_key, u.prep) for u in remaining}
             _prepare_missing(cache, list(preps.values()), progress)
         ndev = jax.local_device_count() if shard else 1
-        write = _writer(store, bar)
+        write = _writer(store, bar, attrs)
         for (pkey, _, _, is_zero), us in _group(remaining).items():
             packing = cached_packing(cache, pkey, us[0].prep, progress)
             _run_group(us, is_zero, packing, plan, ctx, batch_curves, ndev, write, progress)

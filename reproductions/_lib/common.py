@@ -30,12 +30,14 @@ BEGIN, END = "<!-- generated: begin -->", "<!-- generated: end -->"
 class Where:
     """Paths of one run: the experiment ``folder`` (config and page), the ``data`` root,
     the ``out`` folder (the page with its generated block, ``results.json``, figures,
-    ``work/``) and whether to compute nothing (``summarise_only``)."""
+    ``work/``), whether to compute nothing (``summarise_only``) and this process's share
+    of the work (``part = (index, count)``, experiments that split their samples)."""
 
     folder: Path
     data: Path
     out: Path
     summarise_only: bool = False
+    part: tuple | None = None
 
     def file(self, name: str) -> Path:
         """A data file named in a config: under ``out/work/`` for ``work/...``, else under

@@ -112,11 +112,26 @@ def _shear(cfg, s, where, tag, rec, info):
     liquid = (positions(rec), np.asarray(rec["D"]), np.eye(2) * float(rec["L"]))
     scan.cached_packing(str(path) + ".cache", unit.prep_key, unit.prep, progress=True,
                         hard_sphere=liquid)
-    scan.run_scan(spec, str(path), progress=True)
+    scan.run_scan(spec, str(path), progress=True, attrs=_provenance(info))
+
+
+def _provenance(info):
+    """Run attributes naming a packing's sample: the chain, the milestone (tau_alpha of
+    production when it was kept; -1 for a chain's end state), the production sweeps, the
+    chain's age in its final tau_alpha estimate and phi_J (nan where not measured)."""
+    tag = info["tag"]
+    return dict(chain_seed=int(info["seed"]), packing=tag,
+                milestone=float(tag.partition("m")[2] or -1),
+                sweeps=float(info["production_sweeps"]),
+                tau_alpha_age=float(info["production_over_tau"]),
+                phi_J=float(info.get("phi_J", np.nan)))
 
 
 def run_set(cfg, s, where):
-    """Shear the set's missing packings (unless summarising only)."""
+    """Shear the set's missing packings (unless summarising only); with ``where.part =
+    (i, n)`` only every n-th packing of the set (in seed, then milestone order) from the
+    i-th on, so that n processes share a set."""
+    k = -1
     for seed in s["seeds"]:
         if s["packings"] == "chain_end":
             lq = liquid_path(where, cfg, s["n"], f"s{seed}")
@@ -129,6 +144,9 @@ def run_set(cfg, s, where):
             continue
         for tag, rec, info in candidates(seed, d, s):
             if s["only"] and tag not in s["only"]:
+                continue
+            k += 1
+            if where.part is not None and k % where.part[1] != where.part[0]:
                 continue
             path = where.data / s["results"] / f"{tag}.h5"
             if path.exists() and scan.curves_done(path)[0] == scan.curves_done(path)[1]:
