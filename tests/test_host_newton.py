@@ -101,6 +101,23 @@ def test_relax_soft_network_near_ziso(soft2d):
         1e-8 * abs(response(ref, with_G=False).tau)
 
 
+def test_ray_continuation_lands_on_the_same_minimum(soft2d):
+    """Continuing capped steps along their direction (energies only) changes the path, not
+    the minimum: with and without it the relaxation converges to the same state, and the
+    continuation is used on this soft start."""
+    start = cl.shear(soft2d, 3e-2)
+    out = {}
+    for ray in (False, True):
+        m = Minimiser()
+        m.ray = ray
+        s, _, ok, steps = m.relax(start)
+        assert ok, ray
+        out[ray] = (s, steps, m.stats["ray_evaluations"])
+    assert out[False][2] == 0 and out[True][2] > 0
+    assert rel(out[True][0].positions, out[False][0].positions) < 1e-6
+    assert _converged(out[True][0])[0]
+
+
 def test_relax_through_negative_curvature(pack2d):
     """A start far from any minimum (random displacements of 0.1 <D>): H is indefinite
     there (failed factorisations), and the minimum reached has no negative eigenvalue."""

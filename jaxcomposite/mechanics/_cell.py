@@ -59,6 +59,10 @@ def min_height(cell: Array) -> Array:
 
 def simple_shear(gamma, dim: int) -> Array:
     """F = I + gamma e_x e_last^T, shape (dim, dim)."""
+    if isinstance(gamma, (int, float, np.integer, np.floating)):  # a number: no device ops
+        F = np.eye(dim)
+        F[0, dim - 1] = float(gamma)
+        return jnp.asarray(F)
     g = jnp.asarray(gamma, jnp.float64)
     return jnp.eye(dim, dtype=jnp.float64).at[0, dim - 1].add(g)
 

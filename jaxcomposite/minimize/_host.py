@@ -23,7 +23,12 @@ its factorisation (the same direction, a shorter step).
 An accepted step with 1.05 < rho < 2 (more decrease than the model: contacts closing
 towards zero overlap, where U ~ delta^(5/2) makes Newton converge only linearly, each step
 2/3 of the way) is extended to 1.5 u when that lowers U further (one evaluation, no
-factorisation). Radius and lam are carried from one relaxation to the next
+factorisation). An accepted capped step whose model held (rho > 0.75) continues along
+its direction to 2, 4, ... times its length, at most the full step, judged by energies
+alone while U falls and the model still holds (rho > 0.75): the step the model allows
+without a factorisation per doubling of the radius (31 % fewer Newton steps on a
+kappa_m = 1e-7 curve near z_iso, benchmarks/results/newton_step.md). Radius and lam are
+carried from one relaxation to the next
 (:class:`Region`), so the steps of a quasi-static curve start with what the previous one
 learned.
 
@@ -104,6 +109,7 @@ def _evaluate(state: State, pairs, R, atol, rtol, u_floor):
 
 
 evaluate = jax.jit(_evaluate)
+_energy_at = jax.jit(lambda state, pairs, R: energy(state, pairs, positions=R))
 _stale = jax.jit(nb.is_stale)
 _rebuild = jax.jit(nb.rebuild_like)
 
@@ -132,7 +138,8 @@ class Minimiser:
         #                    mean|F| before, after, tolerance, accepted, full step, U before, after)
         self.pattern = self.fac = self._bonds = None
         self.stats = dict(newton_steps=0, factorisations=0, evaluations=0, patterns=0,
-                          fallback_iterations=0, extended=0, fire_iterations=0)
+                          fallback_iterations=0, extended=0, fire_iterations=0,
+                          ray_evaluations=0)
 
     # -- pieces -------------------------------------------------------------------------
     def _eval(self, state, nl, R):
@@ -201,16 +208,17 @@ class Minimiser:
         Newton steps of this call; FIRE iterations are counted in ``stats``)."""
         n, d = state.positions.shape
         springs = np.asarray(state.springs)
-        dmax_d = jnp.max(state.diameters)
-        R = state.positions
-        if nl is not None and bool(_stale(nl, R, state.cell, dmax_d)):
-            nl = self._regrow(nl, R, state)
+        dmax_d = float(jnp.max(state.diameters))
+        R = np.asarray(state.positions)  # host copy: the steps are numpy, one device call each
+        stale = _HostStale(nl, state.cell, dmax_d)
+        if stale(R):
+            nl, stale = self._regrow(nl, R, state)
         ev = self._eval(state, nl, R)
         reg, steps, stall, fresh = self.region, 0, 0, True
         # smallest radius: the resolution of the positions (a few ulp of |R|_max), not a
         # fixed length - near a minimum with soft springs (kappa_m = 1e-7) the steps that
         # stop short of closing a gap are ~1e-10 <D>
-        r_floor = 8.0 * float(np.finfo(np.float64).eps) * float(jnp.max(jnp.abs(R)))
+        r_floor = 8.0 * float(np.finfo(np.float64).eps) * float(np.max(np.abs(R)))
         cap = self.fire_after if fire_rounds < self.fire_rounds else self.max_steps
         while not ev["mf"] <= ev["tol"] and steps < cap and stall < 30:
             if fresh:  # a rejected step keeps the factorisation: only the radius changes
@@ -222,9 +230,9 @@ class Minimiser:
             u = u_full * min(1.0, reg.radius / max(dfull, 1e-300))
             dmax = min(dfull, reg.radius)
             pred = float(F @ u) - 0.5 * float(u @ self.pattern.matvec(H, u))
-            Rn = R + jnp.asarray(u.reshape(n, d))
-            if nl is not None and bool(_stale(nl, Rn, state.cell, dmax_d)):
-                nl = self._regrow(nl, Rn, state)
+            Rn = R + u.reshape(n, d)
+            if stale(Rn):
+                nl, stale = self._regrow(nl, Rn, state)
                 ev = self._eval(state, nl, R)  # U(R) on the new list, for a fair ratio
             evn = self._eval(state, nl, Rn)
             steps += 1
@@ -236,7 +244,10 @@ class Minimiser:
             good = (resolved and rho > 1e-4) or (evn["U"] <= ev["U"] + roundoff
                                                  and evn["mf"] < ev["mf"])
             if good and resolved and 1.05 < rho < 2.0 and not capped:
-                Rn, evn = self._extend(state, nl, R, u, Rn, evn, dmax_d)
+                Rn, evn = self._extend(state, nl, R, u, Rn, evn, stale)
+            elif good and resolved and capped and rho > 0.75 and self.ray:
+                Rn, evn, t = self._ray(state, nl, R, u, dfull / dmax, F, H, ev, evn, stale)
+                dmax *= t
             rad = self._radius(reg.radius, dmax, good, resolved, capped, rho,
                                float(F @ u), evn["U"] - ev["U"],
                                evn["mf"] <= evn["tol"])
@@ -257,7 +268,7 @@ class Minimiser:
         # the next relaxation starts from at least 1e-9 <D>: a radius cut to the position
         # resolution here says nothing about the next strain step
         self.region = reg._replace(radius=max(reg.radius, 1e-9))
-        state = state._replace(positions=R)
+        state = state._replace(positions=jnp.asarray(R))
         if ev["mf"] <= ev["tol"]:
             return state, nl, True, steps
         if fire_rounds < self.fire_rounds:
@@ -310,13 +321,13 @@ class Minimiser:
         self.stats["fire_iterations"] += it
         return state, nl, it
 
-    def _extend(self, state, nl, R, u, Rn, evn, dmax_d):
+    def _extend(self, state, nl, R, u, Rn, evn, stale):
         """More decrease than the model (contacts closing towards zero overlap, where
         Hertz's U ~ delta^(5/2) makes Newton undershoot by 1/(p - 1) = 2/3): the 1.5x step,
         kept only if it lowers U further."""
         n, d = R.shape
-        Rx = R + 1.5 * jnp.asarray(u.reshape(n, d))
-        if nl is not None and bool(_stale(nl, Rx, state.cell, dmax_d)):
+        Rx = R + 1.5 * u.reshape(n, d)
+        if stale(Rx):
             return Rn, evn
         evx = self._eval(state, nl, Rx)
         if evx["U"] < evn["U"]:
@@ -324,11 +335,68 @@ class Minimiser:
             return Rx, evx
         return Rn, evn
 
+    #: capped steps with rho > 0.75 continue along their direction (energies only), each
+    #: try ``ray_factor`` times the last (2 beat 4 on the benchmark curve)
+    ray, ray_factor = True, 2.0
+
+    def _ray(self, state, nl, R, u, t_max, F, H, ev, evn, stale):
+        """A capped step whose model held (rho > 0.75) continued along u: lengths 2, 4, 8,
+        ... x u (at most the full step, t_max) judged by U alone (one device call each, no
+        factorisation), kept while U falls and the model still holds (rho(t) > 0.75,
+        m(t) = t F.u - t^2 u.H.u / 2); then one full evaluation at the longest such t.
+        Returns (R', ev', t)."""
+        n, d = R.shape
+        fu, uhu = float(F @ u), float(u @ self.pattern.matvec(H, u))
+        pairs = nl.pairs if nl is not None else nb.all_pairs(n)
+        t, best = 1.0, evn["U"]
+        while t < t_max * (1 - 1e-12):
+            t2 = min(self.ray_factor * t, t_max)
+            Rt = R + t2 * u.reshape(n, d)
+            if stale(Rt):
+                break
+            Ut = float(_energy_at(state, pairs, Rt))
+            self.stats["ray_evaluations"] += 1
+            m = t2 * fu - 0.5 * t2 * t2 * uhu
+            if not (Ut < best and m > 0 and (ev["U"] - Ut) / m > 0.75):
+                break
+            t, best = t2, Ut
+        if t == 1.0:
+            return R + u.reshape(n, d), evn, 1.0
+        Rt = R + t * u.reshape(n, d)
+        return Rt, self._eval(state, nl, Rt), t
+
     def _regrow(self, nl, R, state):
+        """(the list rebuilt at R, grown if it overflowed; its staleness test)."""
         nl = _rebuild(nl, R, state.cell, state.diameters)
         if bool(nl.overflow):
             nl = nb.grow(nl, R, state.cell, state.diameters)
-        return nl
+        return nl, _HostStale(nl, state.cell, float(jnp.max(state.diameters)))
+
+
+class _HostStale:
+    """``nb.is_stale`` for one list and a fixed cell, in numpy on host positions (no device
+    round trip per Newton step): True when the list may miss a contact at R. Always False
+    without a list (all pairs)."""
+
+    def __init__(self, nl, cell, d_max: float):
+        self.nl = nl
+        if nl is None:
+            return
+        cell = np.asarray(cell)
+        d = cell.shape[-1]
+        A = cell @ np.linalg.inv(np.asarray(nl.ref_cell)) - np.eye(d)
+        self.skin = float(nl.skin)
+        self.base = (d_max + self.skin) * float(np.linalg.norm(A, 2))
+        self.inv_t, self.cell_t = np.linalg.inv(cell).T, cell.T
+        self.ref = np.asarray(nl.ref_frac)
+
+    def __call__(self, R) -> bool:
+        if self.nl is None:
+            return False
+        ds = np.asarray(R) @ self.inv_t - self.ref
+        ds -= np.round(ds)
+        move = float(np.sqrt(np.max(np.sum((ds @ self.cell_t) ** 2, axis=-1))))
+        return self.base + 2.0 * move >= self.skin
 
 
 def _diag(pat, shift):

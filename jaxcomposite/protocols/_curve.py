@@ -228,11 +228,38 @@ def measure_point(state: State, nl, mini: Minimiser, rtol: float = 1e-10):
     return row, u
 
 
-def _predicted(state, nl, F, u, dg, fractions=(1.0, 0.5, 0.0)):
+_FRACTIONS = (1.0, 0.5, 0.0)
+
+
+def _candidates(state, nl, F, u, dg):
+    """The starts R F^T + t dg u_na for t in ``_FRACTIONS`` in one device call: (their
+    positions (3, N, d), the deformed cell, U of each (3,), whether the list is stale at
+    each (3,); all False without a list)."""
+    aff = deform(state, F)
+    ts = jnp.asarray(_FRACTIONS)
+    Rs = aff.positions[None] + (ts * dg)[:, None, None] * u[None]
+    Us = jax.vmap(lambda R: energy(aff, _pairs(state, nl), positions=R))(Rs)
+    if nl is None:
+        return Rs, aff.cell, Us, jnp.zeros(len(_FRACTIONS), bool)
+    dmax = jnp.max(state.diameters)
+    st = jax.vmap(lambda R: nb.is_stale(nl, R, aff.cell, dmax))(Rs)
+    return Rs, aff.cell, Us, st
+
+
+_candidates_jit = jax.jit(_candidates)
+
+
+def _predicted(state, nl, F, u, dg, fractions=_FRACTIONS):
     """(start, nl, U(start)): the affine start plus t dg u_na for the t of ``fractions``
     with the lowest energy (t = 0: the affine start), all judged on one list that covers
-    them."""
-
+    them. The usual case (a finite u_na, a list that covers all three) is one device call
+    (:func:`_candidates`)."""
+    if u is not None and fractions == _FRACTIONS and np.all(np.isfinite(u)):
+        Rs, cell, Us, st = jax.device_get(_candidates_jit(state, nl, F, jnp.asarray(u), dg))
+        if not np.any(st):
+            k = int(np.argmin(Us))
+            return state._replace(positions=jnp.asarray(Rs[k]), cell=jnp.asarray(cell)), nl, \
+                float(Us[k])
     aff = deform(state, F)
     ts = fractions if u is not None and np.all(np.isfinite(u)) else (0.0,)
     cands = [aff._replace(positions=aff.positions + t * dg * jnp.asarray(u)) if t else aff

@@ -18,7 +18,8 @@ the criterion uses the origins of the run's second half: a chain is *equilibrate
 its production covers ``n_tau`` of that tau_alpha. At each milestone (production =
 m tau_alpha, m in ``milestones``) the current configuration is measured as in the memory
 experiment: phi_J by quasi-static Hertz compression (bisected), Gamma_SJ at ``phi_sj`` in
-both directions (unless ``gamma_sj = false``), and whether phi_J > ``phi_test``; the
+both directions (unless ``gamma_sj = false``), and whether phi_J > ``phi_test`` (none of
+it with ``phi_j = false``: ~3 min of one core per configuration at N = 1024); the
 configuration is kept in the record (``state@<m>_s`` / ``state@<m>_lab``), so that the
 state-point experiment can shear it.
 """
@@ -156,7 +157,9 @@ def advance(a, folder, n, seeds, deadline):
                     cell = np.eye(2) * float(d["L"])
                     r = measure_sample(positions(d), d["D"], cell,
                                        a.phi_sj if a.gamma_sj else None, a.phi_test,
-                                       a.dphi, a.dgamma, a.n_bisect)
+                                       a.dphi, a.dgamma, a.n_bisect) if a.phi_j else \
+                        dict(phi_J=float("nan"), unjammed_at_test=None,
+                             gamma_SJ_R=float("nan"), gamma_SJ_L=float("nan"))
                     r.update(sweeps=prod, tau_alpha=tau, Z=float(np.mean(d["Z"][-5:])))
                     d["milestones"][_key(m)] = r
                     # the configuration itself, so that it can be sheared later
@@ -218,7 +221,7 @@ TOP = dict(phi_eq=None, chains="chains", phi_test=0.885, phi_sj=0.880, dphi=2e-3
            dgamma=2e-3, n_bisect=6, equil_sweeps=20000, hours=24.0, workers=0, size=None,
            sampler="checkerboard", sampler_options={})
 SIZE = dict(n=None, seeds=None, n_tau=10.0, chunk_sweeps=500_000, max_sweeps=2e8,
-            milestones=[1, 3, 10], gamma_sj=True)
+            milestones=[1, 3, 10], gamma_sj=True, phi_j=True)
 
 
 def chain_row(n, s, d):
@@ -239,7 +242,7 @@ def milestone_rows(n, s, d):
     for m, r in sorted(d["milestones"].items(), key=lambda kv: float(kv[0])):
         g = 0.5 * (r["gamma_SJ_R"] + r["gamma_SJ_L"])
         out.append(dict(n=n, seed=s, m=m, sweeps=r["sweeps"], tau_alpha=r["tau_alpha"],
-                        phi_J=f"{r['phi_J']:.5f}", unjammed=bool(r["unjammed_at_test"]),
+                        phi_J=f"{r['phi_J']:.5f}", unjammed=r["unjammed_at_test"],
                         gamma_sj=g if np.isfinite(g) else None,
                         kept=f"state@{m}_s" in d))
     return out
@@ -255,8 +258,8 @@ def configurations(recs, phi_test):
         last = 0.0
         for r in sorted(d["milestones"].values(), key=lambda r: float(r["sweeps"])):
             sw = float(r["sweeps"])
-            if not np.isfinite(tau_late) or sw < tau_late:
-                continue
+            if not np.isfinite(tau_late) or sw < tau_late or r["unjammed_at_test"] is None:
+                continue  # too early, or phi_J not measured (phi_j = false)
             every.setdefault(n, []).append((s, sw / tau_late, r))
             if sw - last >= tau_late:
                 last = sw

@@ -36,7 +36,7 @@ from .common import Page, log, options, rel
 from .equilibration import analyse, load_chain, positions
 
 SET = dict(name=None, title=None, n=None, seeds=None, results=None, packings="milestones",
-           n_tau=2.0, spacing=1.0, only=[], scan={})
+           n_tau=2.0, spacing=1.0, only=[], scan={}, order="seed")
 TOP = dict(phi_eq=None, phi=None, chains="chains", liquids="liquids", scan=None, set=None)
 
 
@@ -128,10 +128,13 @@ def _provenance(info):
 
 
 def run_set(cfg, s, where):
-    """Shear the set's missing packings (unless summarising only); with ``where.part =
-    (i, n)`` only every n-th packing of the set (in seed, then milestone order) from the
-    i-th on, so that n processes share a set."""
-    k = -1
+    """Shear the set's missing packings (unless summarising only), in ``order``: "seed"
+    (every packing of a chain, then the next chain) or "milestone" (the first packing of
+    every chain, then the second, ...: the most independent chains soonest). With
+    ``where.part = (i, n)`` only every n-th packing of that order from the i-th on, so that
+    n processes share a set (start them once the chains are complete: the split follows
+    the packings that exist)."""
+    todo = []
     for seed in s["seeds"]:
         if s["packings"] == "chain_end":
             lq = liquid_path(where, cfg, s["n"], f"s{seed}")
@@ -142,16 +145,17 @@ def run_set(cfg, s, where):
         if d is None:
             log(f"{s['name']} seed {seed}: no chain (run reproductions/equilibration first)")
             continue
-        for tag, rec, info in candidates(seed, d, s):
-            if s["only"] and tag not in s["only"]:
-                continue
-            k += 1
-            if where.part is not None and k % where.part[1] != where.part[0]:
-                continue
-            path = where.data / s["results"] / f"{tag}.h5"
-            if path.exists() and scan.curves_done(path)[0] == scan.curves_done(path)[1]:
-                continue
-            _shear(cfg, s, where, tag, rec, info)
+        todo += [(rank, seed, c) for rank, c in enumerate(candidates(seed, d, s))
+                 if not s["only"] or c[0] in s["only"]]
+    if s["order"] == "milestone":
+        todo.sort(key=lambda t: (t[0], s["seeds"].index(t[1])))
+    for k, (_, _, (tag, rec, info)) in enumerate(todo):
+        if where.part is not None and k % where.part[1] != where.part[0]:
+            continue
+        path = where.data / s["results"] / f"{tag}.h5"
+        if path.exists() and scan.curves_done(path)[0] == scan.curves_done(path)[1]:
+            continue
+        _shear(cfg, s, where, tag, rec, info)
 
 
 def packing_order(path):
@@ -191,6 +195,9 @@ def run(cfg, where):
     md, payload, figs = [], {"sets": {}}, []
     for s in cfg["set"]:
         s = options(s, SET, f"config.toml [[set]] {s.get('name')}")
+        if s["order"] not in ("seed", "milestone"):
+            raise SystemExit(f"config.toml [[set]] {s['name']}: order must be 'seed' or "
+                             f"'milestone', got {s['order']!r}")
         if s["packings"] not in ("chain_end", "milestones"):
             raise SystemExit(f"config.toml [[set]] {s['name']}: packings must be 'chain_end' "
                              f"or 'milestones', got {s['packings']!r}")
