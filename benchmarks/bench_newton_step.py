@@ -29,9 +29,10 @@ sys.path.insert(0, HERE)
 from bench_curve import KEY, env_for, result_file  # noqa: E402
 
 WORKER = r"""
-import json, sys, time
+import json, os, sys, time
 sys.path.insert(0, {here!r})
 import jaxcomposite
+assert os.path.dirname(os.path.dirname(jaxcomposite.__file__)) == {tree!r}, jaxcomposite.__file__
 from _curve_worker import load_start
 from jaxcomposite.protocols import shear_curve_host
 st, d = load_start({h5!r}, {key!r})
@@ -45,8 +46,12 @@ json.dump(out, open({dst!r}, "w"))
 
 
 def run_tree(path, h5, key, gmax, dst):
-    code = WORKER.format(here=HERE, h5=h5, key=key, gmax=gmax, dst=dst)
-    subprocess.run([sys.executable, "-c", code], env=env_for(path), check=True)
+    code = WORKER.format(here=HERE, h5=h5, key=key, gmax=gmax, dst=dst,
+                         tree=os.path.realpath(path))
+    # cwd away from any checkout: ``python -c`` puts the cwd first on sys.path
+    subprocess.run([sys.executable, "-c", code],
+                   env=env_for(path), check=True, cwd=os.path.dirname(dst),
+                   stdout=subprocess.DEVNULL)
     with open(dst) as f:
         return json.load(f)
 

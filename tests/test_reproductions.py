@@ -37,3 +37,16 @@ def test_unknown_config_key_is_refused(tmp_path):
     cfg.write_text(cfg.read_text() + "\nsampels = 3\n")
     with pytest.raises(SystemExit, match="unknown key.*sampels"):
         driver.main([str(folder), "--summarise-only", "--out", str(tmp_path / "out")])
+
+
+def test_claim_is_exclusive_and_released(tmp_path):
+    """A unit of work claimed by one holder is refused to a second until released (the
+    processes of a shared state_point set skip what another one is shearing)."""
+    from _lib.common import Where, claim
+
+    w = Where(folder=tmp_path, data=tmp_path, out=tmp_path)
+    with claim(w, "n1024_s100m2") as a:
+        with claim(w, "n1024_s100m2") as b, claim(w, "n1024_s101m2") as c:
+            assert a and not b and c
+    with claim(w, "n1024_s100m2") as again:
+        assert again

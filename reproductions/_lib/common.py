@@ -10,6 +10,8 @@ instead (outputs a command regenerates in minutes, not committed).
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import platform
@@ -56,6 +58,26 @@ class Page:
     markdown: str
     payload: dict
     figures: list = field(default_factory=list)
+
+
+@contextlib.contextmanager
+def claim(where: "Where", name: str):
+    """An exclusive, non-blocking claim on one unit of work shared by processes (a
+    ``flock`` on ``<out>/work/claims/<name>.lock``, released when the block ends or the
+    process dies). Yields True if this process holds it, False if another one does."""
+    d = where.out / "work" / "claims"
+    d.mkdir(parents=True, exist_ok=True)
+    fd = os.open(d / f"{name}.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        os.close(fd)
 
 
 def log(*a):

@@ -1,9 +1,9 @@
 """The stiffening exponent by the fixed analysis convention of
 ``reproductions/power/CONVENTION.md`` (``experiment = "power"``).
 
-Reads the result files named in the config (``files``, relative to the data root; a file
-whose scan is unfinished is left out, with a message). Every run group of a file is one
-curve, named by its file and run key; its chain is the ``seed`` of the file's sidecar
+Reads the result files named in the config (``files``, relative to the data root, glob
+patterns allowed; a file whose scan is unfinished is left out, with a message). Every run
+group of a file is one curve, named by its file and run key; its chain is the ``seed`` of the file's sidecar
 ``<file>.json`` when there is one, else the ``s<chain>`` of the file name's
 ``s<chain>m<milestone>`` tag. Curves are grouped into ensembles by N, kappa_m and
 direction (and pooled over R and L where both exist), and each ensemble gets the
@@ -48,10 +48,19 @@ def load_curves(where, files):
     """[curve dict] of the finished files: arrays of KEYS (tau~, G~ normalised by G_p),
     with file, run, chain, n, kappa_m, direction; and the files left out."""
     curves, left_out = [], []
-    for name in files:
+    paths = []
+    for name in files:  # a name with * or ? is a glob pattern under the data root
+        if any(ch in name for ch in "*?["):
+            got = sorted(where.data.glob(name))
+            if not got:
+                log(f"config.toml files: {name} matches no file under {rel(where.data)} (yet)")
+            paths += got
+            continue
         path = where.file(name)
         if not path.is_file():
             raise SystemExit(f"config.toml files: {name} is not a file under {rel(where.data)}")
+        paths.append(path)
+    for path in paths:
         done, want = scan.curves_done(path)
         if done < want:
             log(f"{rel(path)}: {done} of {want} curves (unfinished): left out")

@@ -32,7 +32,7 @@ from jaxcomposite import scan
 from jaxcomposite.plots import plot_results_file
 
 from . import stiffening
-from .common import Page, log, options, rel
+from .common import Page, claim, log, options, rel
 from .equilibration import analyse, load_chain, positions
 
 SET = dict(name=None, title=None, n=None, seeds=None, results=None, packings="milestones",
@@ -133,7 +133,8 @@ def run_set(cfg, s, where):
     every chain, then the second, ...: the most independent chains soonest). With
     ``where.part = (i, n)`` only every n-th packing of that order from the i-th on, so that
     n processes share a set (start them once the chains are complete: the split follows
-    the packings that exist)."""
+    the packings that exist). Without ``part``, processes started side by side share the
+    work too: each packing is claimed (:func:`common.claim`) by the first that reaches it."""
     todo = []
     for seed in s["seeds"]:
         if s["packings"] == "chain_end":
@@ -153,9 +154,13 @@ def run_set(cfg, s, where):
         if where.part is not None and k % where.part[1] != where.part[0]:
             continue
         path = where.data / s["results"] / f"{tag}.h5"
-        if path.exists() and scan.curves_done(path)[0] == scan.curves_done(path)[1]:
-            continue
-        _shear(cfg, s, where, tag, rec, info)
+        with claim(where, f"{s['name']}_{tag}") as mine:
+            if not mine:  # another process shears it
+                log(f"{s['name']} {tag}: claimed by another process, skipped")
+                continue
+            if path.exists() and scan.curves_done(path)[0] == scan.curves_done(path)[1]:
+                continue
+            _shear(cfg, s, where, tag, rec, info)
 
 
 def packing_order(path):
