@@ -253,3 +253,18 @@ def test_interrupt_is_one_line_and_leaves_files(capsys, tmp_path, pack2d, monkey
     rc, out, err = _run(capsys, "measure", st)
     assert rc == 130 and len(err.splitlines()) == 1 and "interrupted" in err
     assert st.read_bytes() == before
+
+
+def test_spec_from_a_pipe_is_read():
+    """A spec given as a pipe (``jaxcomposite scan <(...)``, /dev/fd/N) is read, not called
+    missing."""
+    from jaxcomposite.scan import load_spec
+
+    r, w = os.pipe()
+    os.write(w, b"[scan]\nn = 64\nsamples = 1\n")
+    os.close(w)
+    try:
+        s = load_spec(f"/dev/fd/{r}")
+    finally:
+        os.close(r)
+    assert s["n"] == 64 and s["samples"] == 1

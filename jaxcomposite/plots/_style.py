@@ -138,8 +138,10 @@ def note(ax, lines) -> None:
     for s in lines:
         _log.info("%s", s)
     if lines:
+        # on a white box above the lines: a guide slope may pass through the corner
         ax.text(0.02, 0.02, "\n".join(lines), transform=ax.transAxes, fontsize=6,
-                color="0.3", ha="left", va="bottom")
+                color="0.3", ha="left", va="bottom", zorder=10,
+                bbox=dict(facecolor="white", edgecolor="none", alpha=0.85, pad=1.5))
 
 
 def dropped_note(n: int, what: str) -> str:

@@ -155,7 +155,7 @@ def load_spec(path) -> dict:
     unreadable, not TOML, or empty (no ``[scan]`` table and no keys: an empty file would
     otherwise run the default scan), then the errors of :func:`check_spec`."""
     p = os.fspath(path)
-    if not os.path.isfile(p):
+    if not os.path.exists(p) or os.path.isdir(p):  # a pipe (<(...), /dev/stdin) is fine
         why = "is a directory" if os.path.isdir(p) else "does not exist"
         raise FileNotFoundError(f"SPEC: {p!r} {why}")
     try:
