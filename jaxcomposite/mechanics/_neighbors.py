@@ -197,3 +197,29 @@ def grow(nl: NeighborList, positions, cell, diameters, slack: float = 1.5) -> Ne
     else:
         method = "dense" if grid_of(nl) is None else "cells"
     return allocate(positions, cell, diameters, float(nl.skin), slack, method=method)
+
+
+class HostStale:
+    """:func:`is_stale` for one list and a fixed cell, in numpy on host positions (no device
+    round trip per Newton step): True when the list may miss a contact at R. Always False
+    without a list (all pairs)."""
+
+    def __init__(self, nl, cell, d_max: float):
+        self.nl = nl
+        if nl is None:
+            return
+        cell = np.asarray(cell)
+        d = cell.shape[-1]
+        A = cell @ np.linalg.inv(np.asarray(nl.ref_cell)) - np.eye(d)
+        self.skin = float(nl.skin)
+        self.base = (d_max + self.skin) * float(np.linalg.norm(A, 2))
+        self.inv_t, self.cell_t = np.linalg.inv(cell).T, cell.T
+        self.ref = np.asarray(nl.ref_frac)
+
+    def __call__(self, R) -> bool:
+        if self.nl is None:
+            return False
+        ds = np.asarray(R) @ self.inv_t - self.ref
+        ds -= np.round(ds)
+        move = float(np.sqrt(np.max(np.sum((ds @ self.cell_t) ** 2, axis=-1))))
+        return self.base + 2.0 * move >= self.skin

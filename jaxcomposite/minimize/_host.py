@@ -208,9 +208,8 @@ class Minimiser:
         Newton steps of this call; FIRE iterations are counted in ``stats``)."""
         n, d = state.positions.shape
         springs = np.asarray(state.springs)
-        dmax_d = float(jnp.max(state.diameters))
         R = np.asarray(state.positions)  # host copy: the steps are numpy, one device call each
-        stale = _HostStale(nl, state.cell, dmax_d)
+        stale = nb.HostStale(nl, state.cell, float(jnp.max(state.diameters)))
         if stale(R):
             nl, stale = self._regrow(nl, R, state)
         ev = self._eval(state, nl, R)
@@ -370,33 +369,7 @@ class Minimiser:
         nl = _rebuild(nl, R, state.cell, state.diameters)
         if bool(nl.overflow):
             nl = nb.grow(nl, R, state.cell, state.diameters)
-        return nl, _HostStale(nl, state.cell, float(jnp.max(state.diameters)))
-
-
-class _HostStale:
-    """``nb.is_stale`` for one list and a fixed cell, in numpy on host positions (no device
-    round trip per Newton step): True when the list may miss a contact at R. Always False
-    without a list (all pairs)."""
-
-    def __init__(self, nl, cell, d_max: float):
-        self.nl = nl
-        if nl is None:
-            return
-        cell = np.asarray(cell)
-        d = cell.shape[-1]
-        A = cell @ np.linalg.inv(np.asarray(nl.ref_cell)) - np.eye(d)
-        self.skin = float(nl.skin)
-        self.base = (d_max + self.skin) * float(np.linalg.norm(A, 2))
-        self.inv_t, self.cell_t = np.linalg.inv(cell).T, cell.T
-        self.ref = np.asarray(nl.ref_frac)
-
-    def __call__(self, R) -> bool:
-        if self.nl is None:
-            return False
-        ds = np.asarray(R) @ self.inv_t - self.ref
-        ds -= np.round(ds)
-        move = float(np.sqrt(np.max(np.sum((ds @ self.cell_t) ** 2, axis=-1))))
-        return self.base + 2.0 * move >= self.skin
+        return nl, nb.HostStale(nl, state.cell, float(jnp.max(state.diameters)))
 
 
 def _diag(pat, shift):

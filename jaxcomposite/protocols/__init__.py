@@ -14,7 +14,7 @@ from ._batch import stack as stack
 from ._batch import unstack as unstack
 from ._batch import with_kappas as with_kappas
 from ._curve import measure_point as measure_point
-from ._curve import Schedule as Schedule
+from ._schedule import Schedule as Schedule
 from ._curve import shear_curve_host as shear_curve_host
 from ._jamming import jamming_density as jamming_density
 from ._jamming import JammingPoint as JammingPoint

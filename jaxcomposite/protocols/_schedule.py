@@ -14,6 +14,10 @@ where z is z_nr. A candidate point whose interval from the last accepted point s
 the rule is discarded and the interval halved; the state always advances from the last
 *accepted* point, so the path is a finer quasi-static path, not a re-interpolation.
 
+:class:`Schedule` is the other kind: strain steps placed by stress, decided point by point
+by the host curve (:func:`jaxcomposite.protocols.shear_curve_host`, whose module docstring
+states the rule), landing on given common strains.
+
 Example:
     >>> from jaxcomposite.protocols import log_schedule
     >>> [float(x) for x in log_schedule(1e-4, 1e-2, 3)]
@@ -115,3 +119,107 @@ def walk(strains, carrier, advance: Callable, measure: Callable, refine: Refine 
         if on_point is not None:
             on_point(g, row)
     return rows, at
+
+
+class Schedule(NamedTuple):
+    """Stress-placed strain steps (see the module docstring); strains in absolute units."""
+
+    strain_min: float = 1e-5
+    strain_max: float = 0.2
+    per_decade: float = 8.0
+    stress_step: float = 0.1
+    dgamma_max: float = 2e-3
+    dgamma_min: float = 1e-8
+    event_factor: float = 0.5
+    dz: float = 0.25
+    hard_steps: int = 100
+    target_steps: int = 32
+    predict_tol: float = 1.0
+    max_halvings: int = 4
+    common: tuple = ()
+
+    def check(self) -> "Schedule":
+        if not 0 < self.strain_min < self.strain_max:
+            raise ValueError(f"strain_min, strain_max: need 0 < strain_min < strain_max, got "
+                             f"{self.strain_min}, {self.strain_max}")
+        for k in ("per_decade", "stress_step", "dgamma_max", "dgamma_min", "dz"):
+            if not getattr(self, k) > 0:
+                raise ValueError(f"schedule.{k}: must be > 0, got {getattr(self, k)}")
+        for k in ("target_steps", "max_halvings"):
+            if int(getattr(self, k)) != getattr(self, k) or getattr(self, k) < 0:
+                raise ValueError(f"schedule.{k}: must be an integer >= 0, got "
+                                 f"{getattr(self, k)}")
+        if not 0 < self.event_factor <= 1:
+            raise ValueError(f"schedule.event_factor: must lie in (0, 1], got "
+                             f"{self.event_factor}")
+        if not self.dgamma_min <= self.dgamma_max:
+            raise ValueError("schedule.dgamma_min: must be <= dgamma_max")
+        c = np.asarray(self.common, np.float64)
+        if c.ndim != 1 or np.any(c <= 0) or np.any(np.diff(c) <= 0):
+            raise ValueError("schedule.common: must be strictly increasing strains > 0")
+        return self._replace(common=tuple(float(x) for x in c))
+
+    def land(self, g: float, dg: float) -> tuple[float, float | None]:
+        """(dg, the common strain it lands on or None): a step from strain ``g`` shortened
+        so that it does not pass the next strain of ``common`` (the strains every curve of
+        an ensemble records, for averages at fixed strain), or lengthened by at most 25 %
+        to reach it instead of leaving a sliver."""
+        for c in self.common:
+            if c > g * (1 + 1e-12) + 1e-300:
+                return (c - g, c) if c - g <= 1.25 * dg else (dg, None)
+        return dg, None
+
+    @staticmethod
+    def has_tangent(row: dict) -> bool:
+        """Whether the point ``row`` has a tangent to predict along: a contact network
+        (z_nr > 0) or a positive modulus (springs). Without either (an unjammed state with
+        kappa_m = 0: G = 0, tau and U the relaxation's residuals) the curve is flat."""
+        return bool(row["z_nr"] > 0 or row["G"] > 0)
+
+    def surprise(self, a: dict, b: dict, dg: float, newton_steps: int) -> bool:
+        """An event between points a and b (dg apart): tau off its tangent prediction
+        tau_a + G_a dg by more than stress_step |tau_a| (a stress drop, a contact change
+        the tangent did not see), z_nr jumping by more than dz, or more than hard_steps
+        Newton steps. Without a tangent at a (:meth:`has_tangent`) only the last two count."""
+        off = self.has_tangent(a) and (abs(b["tau"] - (a["tau"] + a["G"] * dg))
+                                 > self.stress_step * abs(a["tau"]))
+        jump = abs(b["z_nr"] - a["z_nr"]) > self.dz
+        return bool(off or jump or newton_steps > self.hard_steps)
+
+    def next_step(self, g: float, row: dict, prev: dict | None, last_dg: float,
+                  event: bool, last_steps: int = 0) -> float:
+        """The strain step after the point ``row`` at strain ``g`` (``prev``: the one before;
+        ``last_steps``: the Newton steps the last step took)."""
+        if g <= 0:
+            return self.strain_min
+        if self.target_steps > 0 and last_dg > 0 and last_steps > 0 and self.has_tangent(row):
+            # continuation step control (Allgower & Georg, Introduction to Numerical
+            # Continuation Methods, sec. 6.1): scale the step towards target_steps Newton
+            # corrector steps, by at most x1.5 / x0.5 per point. Not without a tangent:
+            # relaxing a floppy state costs the same at any step size.
+            f = float(np.clip(np.sqrt(self.target_steps / last_steps), 0.5, 1.5))
+            grown = last_dg * f
+        else:
+            grown = np.inf
+        dg = min(self.dgamma_max, g * (10.0 ** (1.0 / self.per_decade) - 1.0))
+        slope = row["G"]
+        if prev is not None and last_dg > 0:
+            slope = max(slope, (row["tau"] - prev["tau"]) / last_dg)
+        if row["z_nr"] > 0 and row["tau"] > 0 and slope > 0:
+            dg = min(dg, self.stress_step * row["tau"] / slope)
+        if event:
+            dg = min(dg, self.event_factor * last_dg)
+        return max(min(dg, grown), self.dgamma_min)
+
+    def predicted_ok(self, U0: float, U_start: float, row: dict, dg: float,
+                     volume: float) -> bool:
+        """Whether the start of a step lies within ``predict_tol`` of the energy the tangent
+        expects at the new minimum, U0 + V (tau dg + G dg^2 / 2): the excess over that, in
+        units of the expected change |V (tau dg + G dg^2 / 2)| (floored at the energy's
+        round-off 1e-12 U0 + 1e-300). Always true without a tangent at ``row``
+        (:meth:`has_tangent`: nothing to predict)."""
+        if not self.has_tangent(row):
+            return True
+        dU = volume * (row["tau"] * dg + 0.5 * row["G"] * dg * dg)
+        scale = max(abs(dU), 1e-12 * abs(U0), 1e-300)
+        return (U_start - (U0 + dU)) <= self.predict_tol * scale

@@ -12,8 +12,7 @@ from collections import Counter
 import numpy as np
 
 from ..prepare._pipeline import PrepareSpec, validate
-from ..protocols._curve import Schedule
-from ..protocols._schedule import Refine, log_schedule
+from ..protocols._schedule import Refine, Schedule, log_schedule
 
 DEFAULTS = dict(
     dim=2, n=256, samples=4, seed=0, phi_eq=[0.80], phi=[0.84], kappa_m=[0.0, 1e-6],
