@@ -82,6 +82,23 @@ def test_schedule_mean_matches_strains_to_round_off_and_signs():
     np.testing.assert_allclose(e.tau, [2, 3, 4])
 
 
+def test_declared_schedule_leaves_each_curves_own_points_out():
+    """Curves that record the common strains plus points of their own (a host-path scan):
+    with the declared schedule only the common strains are schedule points, so the
+    private points neither enter the mean nor count as lost; without it the union loses
+    them."""
+    common = [1e-4, 2e-4, 4e-4]
+    a = _curve([1e-4, 1.5e-4, 2e-4, 4e-4], [1, 9, 2, 3], [1, 9, 2, 3], [4, 4, 4, 4])
+    b = _curve([1e-4, 2e-4, 3e-4, 4e-4], [3, 4, 9, 5], [3, 4, 9, 5], [4, 4, 4, 4])
+    e = schedule_mean([a, b], schedule=common)
+    assert e.strain.tolist() == common and (e.n_schedule, e.n_lost) == (3, 0)
+    np.testing.assert_allclose(e.tau, [2, 3, 4])
+    u = schedule_mean([a, b])
+    assert (u.n_schedule, u.n_lost) == (5, 2) and u.strain.tolist() == common
+    with pytest.raises(ValueError, match="schedule"):
+        schedule_mean([a, b], schedule=[2e-4, 1e-4])
+
+
 # §3 --------------------------------------------------------------------------------------
 
 def test_regime_bounds_by_hand_interpolation():

@@ -4,8 +4,10 @@
 The curves of an ensemble share one schedule of strains {Gamma_k}. The ensemble curve is
 the sample mean of |tau|, G and z_nr at fixed strain, taken only at the strains where the
 points of all S samples count (§1): no interpolation, no imputation. The schedule is the
-union of the samples' recorded strains |Gamma| (strains equal within a relative ``rtol``
-are one schedule point); the fraction of it lost is reported. Public names are
+one the runs declare (``schedule=``: the strains every curve was made to record, when the
+curves also hold points of their own between them), else the union of the samples'
+recorded strains |Gamma| (strains equal within a relative ``rtol`` are one schedule
+point); the fraction of it lost is reported. Public names are
 re-exported by :mod:`jaxcomposite.analysis`.
 """
 
@@ -65,6 +67,17 @@ class EnsembleCurve(NamedTuple):
     fraction_lost: float
 
 
+def _on_schedule(grid, strains, rtol):
+    """Per curve: (index of each strain in ``grid``, whether it is a grid point within
+    rtol)."""
+    out = []
+    for s in strains:
+        k = np.clip(np.searchsorted(grid, s), 0, grid.size - 1)
+        k = np.where((k > 0) & (np.abs(grid[k - 1] - s) < np.abs(grid[k] - s)), k - 1, k)
+        out.append((k, np.abs(grid[k] - s) <= rtol * np.maximum(s, 1e-300)))
+    return out
+
+
 def _schedule(strains, rtol):
     """Sorted distinct strains (clusters of values equal within rtol) and, per curve,
     the index of each of its strains in them."""
@@ -80,8 +93,12 @@ def _schedule(strains, rtol):
     return grid, out
 
 
-def schedule_table(curves, atol: float = PAPER_ATOL, rtol: float = 1e-9) -> ScheduleTable:
-    """Lay S curves out on the union of their recorded strains.
+def schedule_table(curves, atol: float = PAPER_ATOL, rtol: float = 1e-9,
+                   schedule=None) -> ScheduleTable:
+    """Lay S curves out on their common schedule: ``schedule`` where the runs declare one
+    (the strains every curve was made to record, e.g. a host-path scan's
+    ``jaxcomposite.scan.common_strains`` and 0; a curve's other points are not schedule
+    points and are left out), else the union of their recorded strains.
 
     Args:
         curves: S dicts of 1-D arrays ``strain``, ``tau``, ``G``, ``z_nr``,
@@ -90,6 +107,7 @@ def schedule_table(curves, atol: float = PAPER_ATOL, rtol: float = 1e-9) -> Sche
         atol: the absolute force criterion of §1.
         rtol: strains within this relative difference are one schedule point. A sample
             with two points on one schedule point keeps its last.
+        schedule: None or the ``(K,)`` increasing strains |Gamma| of the schedule.
     Returns:
         :class:`ScheduleTable`.
     """
@@ -105,23 +123,31 @@ def schedule_table(curves, atol: float = PAPER_ATOL, rtol: float = 1e-9) -> Sche
         if any(a[k].size != a["strain"].size for k in KEYS):
             raise ValueError(f"curves[{i}]: arrays of unequal length")
         arr.append(a)
-    grid, where = _schedule([np.abs(a["strain"]) for a in arr], rtol)
+    strains = [np.abs(a["strain"]) for a in arr]
+    if schedule is None:
+        grid, where = _schedule(strains, rtol)
+        where = [(k, np.ones(k.size, bool)) for k in where]
+    else:
+        grid = np.asarray(schedule, float).ravel()
+        if grid.size == 0 or np.any(np.diff(grid) <= 0) or grid[0] < 0:
+            raise ValueError("schedule: must be increasing strains >= 0")
+        where = _on_schedule(grid, strains, rtol)
     S, K = len(arr), grid.size
     out = {k: np.full((S, K), np.nan) for k in ("tau", "G", "z_nr")}
     rec, cnt = np.zeros((S, K), bool), np.zeros((S, K), bool)
-    for s, (a, k) in enumerate(zip(arr, where)):
+    for s, (a, (k, on)) in enumerate(zip(arr, where)):
         m = counted_points(a["converged"], a["mean_force"], a["G"], a["tau"], atol).mask
         for name, v in (("tau", np.abs(a["tau"])), ("G", a["G"]), ("z_nr", a["z_nr"])):
-            out[name][s, k] = v  # fancy assignment: the last of duplicates wins
-        rec[s, k] = True
-        cnt[s, k] = m
+            out[name][s, k[on]] = v[on]  # fancy assignment: the last of duplicates wins
+        rec[s, k[on]] = True
+        cnt[s, k[on]] = m[on]
     return ScheduleTable(grid, out["tau"], out["G"], out["z_nr"], rec, cnt)
 
 
 def table_mean(table: ScheduleTable, rows=None) -> EnsembleCurve:
     """The ensemble curve of the samples ``rows`` of a :class:`ScheduleTable` (default:
-    all; repeats allowed, as in a bootstrap resample). The schedule is the union of
-    the chosen samples' recorded strains."""
+    all; repeats allowed, as in a bootstrap resample). The schedule is the table's
+    strains that some chosen sample recorded."""
     rows = np.arange(table.tau.shape[0]) if rows is None else np.asarray(rows, int)
     rec = table.recorded[rows].any(axis=0)
     keep = table.counted[rows].all(axis=0) & rec
@@ -133,13 +159,15 @@ def table_mean(table: ScheduleTable, rows=None) -> EnsembleCurve:
                          lost / n_sched if n_sched else np.nan)
 
 
-def schedule_mean(curves, atol: float = PAPER_ATOL, rtol: float = 1e-9) -> EnsembleCurve:
+def schedule_mean(curves, atol: float = PAPER_ATOL, rtol: float = 1e-9,
+                  schedule=None) -> EnsembleCurve:
     """The ensemble curve of §2: sample means of |tau|, G and z_nr at each strain of the
     common schedule where every sample's point counts.
 
     Args:
         curves: S dicts of 1-D arrays (``strain``, ``tau``, ``G``, ``z_nr``,
-            ``converged``, ``mean_force``), as for :func:`schedule_table`.
+            ``converged``, ``mean_force``), as for :func:`schedule_table`; atol, rtol,
+            schedule: as there.
     Returns:
         :class:`EnsembleCurve`.
 
@@ -152,4 +180,4 @@ def schedule_mean(curves, atol: float = PAPER_ATOL, rtol: float = 1e-9) -> Ensem
         >>> (e.G / e.strain).round(12).tolist(), e.n_lost, e.fraction_lost
         ([3.0, 3.0, 3.0, 3.0], 1, 0.2)
     """
-    return table_mean(schedule_table(curves, atol, rtol))
+    return table_mean(schedule_table(curves, atol, rtol, schedule))

@@ -67,10 +67,17 @@ def load_curves(where, files):
             left_out.append(f"`{rel(path)}` ({done} of {want} curves)")
             continue
         chain = chain_of(path)
+        with io.open_results(path, mode="r") as rs:
+            spec = scan.check_spec(dict(rs.spec))
+        # the strains every curve was made to record (a host-path scan), else None: the
+        # ensemble schedule is then the union of the recorded strains
+        sched = (tuple(np.concatenate([[0.0], scan.common_strains(spec)]))
+                 if spec.get("curve") == "host" else None)
         for key, attrs, c in io.iter_runs(path):
             c = {k: np.asarray(c[k], float) for k in KEYS}
             c["tau"], c["G"] = analysis.normalise(c["tau"]), analysis.normalise(c["G"])
-            curves.append(dict(c, file=rel(path), run=key, chain=chain, n=int(attrs["n"]),
+            curves.append(dict(c, file=rel(path), run=key, chain=chain, schedule=sched,
+                               n=int(attrs["n"]),
                                dim=int(attrs.get("dim", 2)),
                                kappa_m=float(attrs["kappa_m"]),
                                direction=DIRS[int(attrs.get("direction", 1))]))
@@ -127,7 +134,9 @@ def analyse(curves, z_iso):
     """The convention's numbers of one ensemble, and its per-curve rows."""
     rows = [_curve_row(c, z_iso) for c in curves]
     chains = [c["chain"] for c in curves]
-    table = analysis.schedule_table(curves)
+    scheds = {tuple(c["schedule"]) if c["schedule"] is not None else None for c in curves}
+    table = analysis.schedule_table(curves, schedule=scheds.pop() if len(scheds) == 1
+                                    else None)
     e = analysis.table_mean(table)
     ex = analysis.exponent_of_points(e.tau, e.G, e.z_nr, np.ones(e.tau.size, bool), z_iso)
     per = np.array([r["alpha"] for r in rows])
