@@ -43,7 +43,7 @@ def test_power_page_from_two_chains(tmp_path):
         both = set(strains[0]) & set(strains[1])
         assert e["kept"] <= len(both)
     page = (tmp_path / "out" / "README.md").read_text()
-    assert "dry run" in page and "### Verdict by the convention" in page
+    assert "Interim until the runs are complete" in page and "### Verdict by the convention" in page
     assert "<!-- generated: end -->" in page
 
 
