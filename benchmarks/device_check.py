@@ -17,8 +17,8 @@ Records, on whatever backend jax finds (GPU when there is one):
 Each case runs only while the time budget (``--budget-s``, default 7 minutes) lasts; a case
 not started is recorded as skipped, so the file always says what was measured. ``--tiny``
 (curves N = 64, B = 2; MC N = 128, 2 chains, 20 sweeps) runs the same code on a CPU in a
-few minutes, most of it compilation: the test suite runs it so the script never rots. Writes ``results/device_check_<backend>.json``
-(``--out`` to choose) and prints it.
+few minutes, most of it compilation: the test suite runs it so the script never rots.
+Writes ``results/device_check_<backend>.json`` (``--out`` to choose) and prints it.
 """
 
 from __future__ import annotations

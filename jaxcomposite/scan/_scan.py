@@ -231,7 +231,8 @@ def _writer(store, bar, extra_attrs=None):
     """``write(unit, curves, saved)``: one finished curve into the result file."""
     def write(u, curves, saved):
         ps_ = u.prep
-        attrs = dict(extra_attrs or {}, kappa_m=u.kappa_m, phi=ps_.phi, phi_eq=ps_.phi_eq, seed=ps_.seed,
+        attrs = dict(extra_attrs or {}, kappa_m=u.kappa_m, phi=ps_.phi, phi_eq=ps_.phi_eq,
+                     seed=ps_.seed,
                      dim=ps_.dim, n=ps_.n, direction=u.direction, pure_shear=ps_.pure_shear,
                      pre_shear=ps_.pre_shear, train_amplitude=ps_.train_amplitude,
                      train_cycles=ps_.train_cycles,

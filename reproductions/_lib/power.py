@@ -3,9 +3,9 @@
 
 Reads the result files named in the config (``files``, relative to the data root, glob
 patterns allowed; a file whose scan is unfinished is left out, with a message). Every run
-group of a file is one curve, named by its file and run key; its chain is the ``seed`` of the file's sidecar
-``<file>.json`` when there is one, else the ``s<chain>`` of the file name's
-``s<chain>m<milestone>`` tag. Curves are grouped into ensembles by N, kappa_m and
+group of a file is one curve, named by its file and run key; its chain is the ``seed`` of
+the file's sidecar ``<file>.json`` when there is one, else the ``s<chain>`` of the file
+name's ``s<chain>m<milestone>`` tag. Curves are grouped into ensembles by N, kappa_m and
 direction (and pooled over R and L where both exist), and each ensemble gets the
 convention's numbers (:mod:`jaxcomposite.analysis`: ``curve_exponent``,
 ``schedule_table``, ``chain_bootstrap``, ``verdict``, ``other_readings``). Computes
