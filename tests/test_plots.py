@@ -196,7 +196,10 @@ def test_plot_results_file_mixed_directions(tmp_path):
             g.attrs.update(dict(kappa_m=1e-7, phi=0.885, phi_eq=0.86, seed=seed, dim=2,
                                 n=64, direction=d, gamma_prep=0.05,
                                 written_utc=f"2025-01-0{i + 1}", host=f"node{i}",
-                                n_unconverged=i))
+                                n_unconverged=i, chain_seed=100 + seed,
+                                packing=f"s{100 + seed}m2", milestone=2.0,
+                                sweeps=4e5 + seed, tau_alpha_age=2.0 + seed,
+                                phi_J=float("nan")))
     runs = plots.read_runs(h5)
     for _, attrs, cur in runs:
         assert np.all(cur["tau"] >= 0) and np.all(cur["strain"] >= 0)

@@ -41,6 +41,8 @@ def fmt_num(v) -> str:
     (``1e-06`` -> ``1e-6``, ``2.5e+03`` -> ``2.5e3``)."""
     if not _is_num(v):
         return str(v)
+    if not np.isfinite(float(v)):
+        return str(float(v))
     if float(v) == int(v) and abs(v) < 1e4:
         return str(int(v))
     return re.sub(r"e([+-])0*(\d)", lambda m: "e" + ("-" if m[1] == "-" else "") + m[2],
