@@ -335,7 +335,7 @@ class Minimiser:
         return Rn, evn
 
     #: capped steps with rho > 0.75 continue along their direction (energies only), each
-    #: try ``ray_factor`` times the last (2 beat 4 on the benchmark curve)
+    #: try ``ray_factor`` times the last
     ray, ray_factor = True, 2.0
 
     def _ray(self, state, nl, R, u, t_max, F, H, ev, evn, stale):
