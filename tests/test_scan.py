@@ -337,11 +337,16 @@ def test_host_curve_path_records_the_common_strains_on_every_curve(reference, tm
         assert np.all(np.isin(grid, g))  # exactly, not to a tolerance
     cached = sorted(f for f in os.listdir(path + ".cache") if f.endswith("_s0.h5"))
     packing = io.load_state(os.path.join(path + ".cache", cached[0]), "uncured")
-    ref, saved, _ = shear_curve_host(cure(packing, 1e-5), schedule=host_schedule(s),
-                                     save_at=(), save_strains=[0.0, grid[1]])
+    ref, saved, _, st = shear_curve_host(cure(packing, 1e-5), schedule=host_schedule(s),
+                                         save_at=(), save_strains=[0.0, grid[1]],
+                                         return_stats=True)
     c = next(c for k, _, c in runs if "/s0/" in k)
     for name in ("strain", "tau", "G", "z_nr"):
         np.testing.assert_array_equal(c[name], np.asarray(ref[name]))
+    a = next(a for k, a, _ in runs if "/s0/" in k)  # what the curve cost, exact counts
+    assert (a["newton_steps"], a["factorisations"]) == (st["newton_steps"],
+                                                       st["factorisations"])
+    assert a["newton_steps"] > 0 and a["cpu_s"] > 0 and a["wall_s"] > 0
     assert [int(np.abs(ref["strain"][k]) == g) for k, g in zip([k for k, _ in saved],
                                                             [0.0, grid[1]])] == [1, 1]
     with io.open_results(path, mode="r") as store:

@@ -70,7 +70,8 @@ def read_runs(path, orient: bool = True):
 
 
 _PER_RUN = ("seed", "sample", "run_index", "written_utc", "host", "versions", "wall_s",
-            "elapsed_s", "created", "n_unconverged",
+            "elapsed_s", "created", "n_unconverged", "cpu_s", "newton_steps", "factorisations",
+            "fire_iterations",
             # where a sample came from (run_scan(attrs=...) in the reproductions)
             "chain_seed", "packing", "milestone", "sweeps", "tau_alpha_age", "phi_J")
 

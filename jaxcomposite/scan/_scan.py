@@ -55,6 +55,7 @@ from __future__ import annotations
 import itertools
 import os
 import sys
+import time
 from typing import NamedTuple
 
 import jax
@@ -227,11 +228,20 @@ def _group(remaining: list) -> dict:
     return groups
 
 
+def _cost(w0, c0, stats) -> dict:
+    """What one host-path curve cost, as run attributes: wall and CPU seconds of this
+    process (cure included), Newton steps, factorisations and FIRE iterations."""
+    return dict(wall_s=time.perf_counter() - w0, cpu_s=time.process_time() - c0,
+                newton_steps=int(stats["newton_steps"]),
+                factorisations=int(stats["factorisations"]),
+                fire_iterations=int(stats["fire_iterations"] + stats["fallback_iterations"]))
+
+
 def _writer(store, bar, extra_attrs=None):
     """``write(unit, curves, saved)``: one finished curve into the result file."""
-    def write(u, curves, saved):
+    def write(u, curves, saved, cost=None):
         ps_ = u.prep
-        attrs = dict(extra_attrs or {}, kappa_m=u.kappa_m, phi=ps_.phi, phi_eq=ps_.phi_eq,
+        attrs = dict(extra_attrs or {}, **(cost or {}), kappa_m=u.kappa_m, phi=ps_.phi, phi_eq=ps_.phi_eq,
                      seed=ps_.seed,
                      dim=ps_.dim, n=ps_.n, direction=u.direction, pure_shear=ps_.pure_shear,
                      pre_shear=ps_.pre_shear, train_amplitude=ps_.train_amplitude,
@@ -253,11 +263,13 @@ def _run_group(us, is_zero, packing, plan, ctx, batch_curves, ndev, write, progr
     ps, d = us[0].prep, us[0].direction
     if host is not None:  # host trust-region Newton, stress-placed points, one by one
         for u in us:
+            w0, c0 = time.perf_counter(), time.process_time()
             state = _post(cure(packing, u.kappa_m), ps, ctx)
-            c, sv, _ = shear_curve_host(state, direction=d, schedule=host, params=ctx.params,
-                                        save_at=(), save_strains=[strains[k] for k in save],
-                                        progress=progress)
-            write(u, c, sv)
+            c, sv, _, st = shear_curve_host(state, direction=d, schedule=host,
+                                            params=ctx.params, save_at=(),
+                                            save_strains=[strains[k] for k in save],
+                                            return_stats=True, progress=progress)
+            write(u, c, sv, _cost(w0, c0, st))
         return
     if is_zero or len(us) == 1 or not batch_curves or ps.post_pure_shear:
         for u in us:  # each curve is written as soon as it is finished
