@@ -191,13 +191,23 @@ def test_stress_schedule_density(soft2d):
     """Where tau rises, each step raises it by at most ~stress_step (10 points per half
     decade of stress at 0.1)."""
     sch = Schedule(strain_min=1e-4, strain_max=0.01)
-    c, _, _ = shear_curve_host(soft2d, schedule=sch)
+    levels = (0.5, 3.0, 3.5, 4.0, 11.9)
+    c, saved, _ = shear_curve_host(soft2d, schedule=sch, save_at=(), save_z=levels)
     assert np.all(c["converged"])
     tau, z = c["tau"], c["z_nr"]
     up = (np.diff(tau) > 0) & (z[:-1] > 0) & (tau[:-1] > 0)
     if up.any():
         ratio = tau[1:][up] / tau[:-1][up]
         assert np.median(ratio) <= 1.0 + 1.5 * sch.stress_step
+    # save_z: the state of the first point at or above each level reached, and its z_nr
+    # re-measured from the saved state
+    want = sorted({int(np.argmax(z >= lv)) for lv in levels if np.any(z >= lv)})
+    assert [k for k, _ in saved] == want and len(want) >= 1
+    for k, st in saved:
+        assert np.all(z[:k] < min(lv for lv in levels if z[k] >= lv))
+        assert float(response(st, with_G=False).z_nr) == pytest.approx(z[k], abs=1e-12)
+    with pytest.raises(ValueError, match="save_z"):
+        shear_curve_host(soft2d, schedule=sch, save_z=(0.0,))
 
 
 def test_schedule_without_contact_network_does_not_flag_events():

@@ -317,6 +317,11 @@ def test_host_curve_path_records_the_common_strains_on_every_curve(reference, tm
             check_spec(dict(SPEC, **bad))  # the schedule keys need curve = "host"
     with pytest.raises(ValueError, match="common_dgamma"):
         check_spec(dict(SPEC, curve="host", common_dgamma=0.1))
+    for bad in ([], [0.0], [13], "4", [True]):
+        with pytest.raises(ValueError, match="save_z"):
+            check_spec(dict(SPEC, curve="host", save_z=bad))
+    with pytest.raises(ValueError, match="save_z"):
+        check_spec(dict(SPEC, save_z=[4.0]))
     spec = dict(SPEC, kappa_m=[1e-5], directions=[1], curve="host", common_dgamma=2e-3,
                 stress_step=0.2, save_states=[0, 2])
     s = check_spec(spec)

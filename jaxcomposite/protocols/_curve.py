@@ -203,7 +203,7 @@ def shear_curve_host(state: State, strains=None, direction: int = 1,
                      schedule: Schedule = Schedule(), params: RelaxParams | None = None,
                      backend: str = "auto", strain_max: float | None = None,
                      dense_max: int = 128, skin: float = 0.3, save_at=(0, -1), save_strains=(),
-                     return_stats: bool = False, progress: bool = False):
+                     save_z=(), return_stats: bool = False, progress: bool = False):
     """Quasi-static simple shear of ``state`` on the host path (see the module docstring).
 
     Args:
@@ -213,8 +213,9 @@ def shear_curve_host(state: State, strains=None, direction: int = 1,
         ``schedule.strain_max``; backend: the factorisation
         (:func:`jaxcomposite.mechanics.factorisation`); save_at: row indices (negative from
         the end) whose states are returned; save_strains: also the states at these
-        strains (|Gamma|, e.g. points of ``schedule.common``); progress: print a line per
-        point.
+        strains (|Gamma|, e.g. points of ``schedule.common``); save_z: also, for each z,
+        the state of the first point with z_nr >= z (4 = z_iso in 2D: the crossing);
+        progress: print a line per point.
     Returns:
       (curves: dict of 1-D arrays with CURVE_KEYS + EXTRA_KEYS, [(row, State)], final
       State), and with ``return_stats`` a dict of counters (newton_steps, factorisations,
@@ -222,6 +223,8 @@ def shear_curve_host(state: State, strains=None, direction: int = 1,
     """
     if direction not in (1, -1):
         raise ValueError(f"direction: must be +1 or -1, got {direction}")
+    if any(not 0 < z <= 12 for z in save_z):
+        raise ValueError(f"save_z: contact numbers must lie in (0, 12], got {list(save_z)}")
     if strain_max is not None:
         schedule = schedule._replace(strain_max=float(strain_max))
     schedule = schedule.check()
@@ -272,11 +275,18 @@ def shear_curve_host(state: State, strains=None, direction: int = 1,
     at = np.abs(curves["strain"])
     for g_s in save_strains:  # rows at those strains (a common strain is landed on exactly)
         idx |= set(np.flatnonzero(np.abs(at - g_s) <= 1e-9 * max(g_s, 1e-300)).tolist())
+    idx |= _first_at_or_above(curves["z_nr"], save_z)
     idx = sorted(idx)
     saved = [(k, states[k]) for k in idx]
     if return_stats:
         return curves, saved, state, dict(mini.stats, points=len(rows))
     return curves, saved, state
+
+
+def _first_at_or_above(z_nr, levels) -> set:
+    """Row indices of the first point with z_nr >= z, for each z of ``levels`` reached."""
+    z_nr = np.asarray(z_nr)
+    return {int(np.argmax(z_nr >= z)) for z in levels if np.any(z_nr >= z)}
 
 
 def shear_state_file(state_path: str, out: str, group: str = "/", direction: int = 1,

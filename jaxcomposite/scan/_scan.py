@@ -48,6 +48,8 @@ Schedule keys (optional, stored only when given, like the solver keys)::
                             this strain (besides the log schedule's strains), so that an
                             ensemble can be averaged at fixed strain (common_strains), in
                             [0, 0.05]
+    save_z = [4.0]          curve = "host": also save the state of the first point with
+                            z_nr >= each value (4.0 = z_iso in 2D: the crossing), in (0, 12]
 """
 
 from __future__ import annotations
@@ -259,7 +261,7 @@ def _run_group(us, is_zero, packing, plan, ctx, batch_curves, ndev, write, progr
     """Shear every curve of one group (:func:`_group`) from its uncured ``packing``: one by
     one (kappa_m = 0, a single curve, unbatched runs, post-cure pure shear), else as one
     vmapped batch over kappa_m, sharded over ``ndev`` local devices."""
-    strains, save, refine, dgamma_max, host = plan
+    strains, save, refine, dgamma_max, host, save_z = plan
     ps, d = us[0].prep, us[0].direction
     if host is not None:  # host trust-region Newton, stress-placed points, one by one
         for u in us:
@@ -268,7 +270,8 @@ def _run_group(us, is_zero, packing, plan, ctx, batch_curves, ndev, write, progr
             c, sv, _, st = shear_curve_host(state, direction=d, schedule=host,
                                             params=ctx.params, save_at=(),
                                             save_strains=[strains[k] for k in save],
-                                            return_stats=True, progress=progress)
+                                            save_z=save_z, return_stats=True,
+                                            progress=progress)
             write(u, c, sv, _cost(w0, c0, st))
         return
     if is_zero or len(us) == 1 or not batch_curves or ps.post_pure_shear:
@@ -323,7 +326,8 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
     out = part_path(out, (p_idx, p_cnt))
     strains = log_schedule(s["strain_min"], s["strain_max"], s["strain_points"])
     save = sorted({i % len(strains) for i in s["save_states"]})
-    plan = (strains, save, schedule_refine(s), s["dgamma_max"], host_schedule(s))
+    plan = (strains, save, schedule_refine(s), s["dgamma_max"], host_schedule(s),
+            s.get("save_z", ()))
     cache = out + ".cache"
     os.makedirs(cache, exist_ok=True)
     todo = _my_units(s, p_idx, p_cnt)

@@ -23,8 +23,9 @@ DEFAULTS = dict(
 
 #: optional solver keys (defaults: RelaxParams.newton_method, Context.predict, "refine")
 SOLVER_KEYS = ("newton", "predict", "curve")
-#: optional schedule keys (defaults: Refine.g_rtol, Schedule.stress_step, no linear grid)
-SCHEDULE_KEYS = ("refine_g_rtol", "stress_step", "common_dgamma")
+#: optional schedule keys (defaults: Refine.g_rtol, Schedule.stress_step, no linear grid,
+#: no states saved by contact number)
+SCHEDULE_KEYS = ("refine_g_rtol", "stress_step", "common_dgamma", "save_z")
 #: the curve paths of the ``curve`` key
 CURVES = ("refine", "host")
 
@@ -64,6 +65,16 @@ def check_spec(spec: dict) -> dict:
             raise ValueError(f"scan spec: {k} must be a number in ({lo:g}, {hi:g}], got {v!r}")
         if k in s and s.get("curve", "refine") != "host":
             raise ValueError(f"scan spec: {k} applies to curve = \"host\" only")
+    if "save_z" in s:
+        v = s["save_z"]
+        if (not isinstance(v, (list, tuple)) or not v or any(
+                isinstance(x, bool) or not isinstance(x, (int, float)) or not 0 < x <= 12
+                for x in v)):
+            raise ValueError(f"scan spec: save_z must be a list of contact numbers in (0, 12], "
+                             f"got {v!r}")
+        if s.get("curve", "refine") != "host":
+            raise ValueError("scan spec: save_z applies to curve = \"host\" only")
+        s["save_z"] = [float(x) for x in v]
     if "refine_g_rtol" in s:
         v = s["refine_g_rtol"]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 2:
