@@ -28,7 +28,7 @@ sys.path.insert(0, str(HERE))
 
 from _lib import common  # noqa: E402
 from _lib import (equilibration, finite_size, granular_branch, isotropic,  # noqa: E402
-                  memory, power, state_point, stiffening)
+                  memory, power, snapshots, state_point, stiffening)
 
 EXPERIMENTS = {
     "equilibration": equilibration.run,
@@ -37,6 +37,7 @@ EXPERIMENTS = {
     "isotropic": isotropic.run,
     "memory": memory.run,
     "power": power.run,
+    "snapshots": snapshots.run,
     "state_point": state_point.run,
     "stiffening": stiffening.run,
 }

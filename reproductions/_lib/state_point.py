@@ -14,9 +14,10 @@ committed results.
 Packings of a set (``packings``): ``"chain_end"`` = the chain's state (tag ``s<seed>``,
 taken from its kept liquid file once one exists); ``"milestones"`` = every configuration
 the chain kept at a milestone (tag ``s<seed>m<m>``) that lies >= ``n_tau`` tau_alpha into
-production and >= ``spacing`` tau_alpha after the previous one taken (in the tau_alpha the
-chain had when that milestone was measured, so the set does not change as the chain
-grows). ``only`` restricts a set to some tags. Then the summary of
+production and >= ``spacing`` tau_alpha after the previous one taken, both in the chain's
+final tau_alpha estimate; with ``spacing_tau = "milestone"`` (the default) the spacing is
+judged in the tau_alpha the chain had when that milestone was measured instead, so that a
+set does not change as its chain grows. ``only`` restricts a set to some tags. Then the summary of
 :func:`stiffening.summarise` over the set's finished result files (an unfinished file is
 left out, with a message).
 """
@@ -36,7 +37,7 @@ from .common import Page, claim, log, options, rel
 from .equilibration import analyse, load_chain, positions
 
 SET = dict(name=None, title=None, n=None, seeds=None, results=None, packings="milestones",
-           n_tau=2.0, spacing=1.0, only=[], scan={}, order="seed")
+           n_tau=2.0, spacing=1.0, spacing_tau="milestone", only=[], scan={}, order="seed")
 TOP = dict(phi_eq=None, phi=None, chains="chains", liquids="liquids", scan=None, set=None)
 
 
@@ -62,11 +63,15 @@ def candidates(seed, d, s):
         prod = float(d["sweeps"])
         return [(f"s{seed}", d, dict(seed=seed, tag=f"s{seed}", production_sweeps=prod,
                                      production_over_tau=prod / est["tau_alpha"], **est))]
+    if s["spacing_tau"] not in ("milestone", "final"):
+        raise SystemExit(f"set {s['name']}: spacing_tau must be 'milestone' or 'final', "
+                         f"got {s['spacing_tau']!r}")
     out, last = [], -np.inf
     for m, ms in sorted(d["milestones"].items(), key=lambda kv: float(kv[1]["sweeps"])):
         sw = float(ms["sweeps"])
+        tau = est["tau_alpha"] if s["spacing_tau"] == "final" else float(ms["tau_alpha"])
         if (f"state@{m}_s" not in d or sw < s["n_tau"] * est["tau_alpha"]
-                or sw - last < s["spacing"] * float(ms["tau_alpha"])):
+                or sw - last < s["spacing"] * tau):
             continue
         last = sw
         tag = f"s{seed}m{m}"
