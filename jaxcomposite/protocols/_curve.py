@@ -271,22 +271,24 @@ def shear_curve_host(state: State, strains=None, direction: int = 1,
             print(f"shear: strain {g:.4e} tau {row['tau']:.3e} G {row['G']:.3e} z_nr "
                   f"{row['z_nr']:.2f} newton {ns} converged {ok} {mini.stats}", flush=True)
     curves = {k: np.asarray([r[k] for r in rows]) for k in CURVE_KEYS + EXTRA_KEYS}
-    idx = {k % len(rows) for k in save_at}
-    at = np.abs(curves["strain"])
-    for g_s in save_strains:  # rows at those strains (a common strain is landed on exactly)
-        idx |= set(np.flatnonzero(np.abs(at - g_s) <= 1e-9 * max(g_s, 1e-300)).tolist())
-    idx |= _first_at_or_above(curves["z_nr"], save_z)
-    idx = sorted(idx)
-    saved = [(k, states[k]) for k in idx]
+    saved = [(k, states[k]) for k in _saved_rows(curves, save_at, save_strains, save_z)]
     if return_stats:
         return curves, saved, state, dict(mini.stats, points=len(rows))
     return curves, saved, state
 
 
-def _first_at_or_above(z_nr, levels) -> set:
-    """Row indices of the first point with z_nr >= z, for each z of ``levels`` reached."""
-    z_nr = np.asarray(z_nr)
-    return {int(np.argmax(z_nr >= z)) for z in levels if np.any(z_nr >= z)}
+def _saved_rows(curves, save_at, save_strains, save_z) -> list:
+    """Sorted row indices whose states a curve returns: the rows ``save_at`` (negative from
+    the end), the rows at the strains ``save_strains`` (a common strain is landed on
+    exactly) and the first row with z_nr >= z for each z of ``save_z`` reached."""
+    n = len(curves["strain"])
+    idx = {k % n for k in save_at}
+    at = np.abs(curves["strain"])
+    for g_s in save_strains:
+        idx |= set(np.flatnonzero(np.abs(at - g_s) <= 1e-9 * max(g_s, 1e-300)).tolist())
+    z_nr = np.asarray(curves["z_nr"])
+    idx |= {int(np.argmax(z_nr >= z)) for z in save_z if np.any(z_nr >= z)}
+    return sorted(idx)
 
 
 def shear_state_file(state_path: str, out: str, group: str = "/", direction: int = 1,
