@@ -6,6 +6,7 @@ import shutil
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1] / "reproductions"
@@ -50,3 +51,46 @@ def test_claim_is_exclusive_and_released(tmp_path):
             assert a and not b and c
     with claim(w, "n1024_s100m2") as again:
         assert again
+
+
+def test_milestone_packings_by_the_final_or_the_milestone_estimate():
+    """A set's packings lie >= n_tau in (the chain's final tau_alpha estimate) and >= spacing
+    apart: in the final estimate with spacing_tau = "final", else in the tau_alpha each
+    milestone had when it was measured."""
+    from _lib import state_point as sp
+
+    ms = {"2": dict(sweeps=2.0e5, tau_alpha=1.0e5, phi_J=np.nan),
+          "3.2": dict(sweeps=3.2e5, tau_alpha=1.0e5, phi_J=np.nan),
+          "4.5": dict(sweeps=4.5e5, tau_alpha=1.2e5, phi_J=np.nan)}
+    d = {"D": np.ones(4), "L": 2.0, "milestones": ms, "sweeps": 4.6e5}
+    for m in ms:
+        d[f"state@{m}_s"], d[f"state@{m}_lab"] = np.zeros((4, 2)), np.zeros(4)
+    final = dict(tau_alpha_late=1.5e5, tau_alpha=1.5e5, tau_alpha_estimate="late half")
+    s = dict(sp.SET, name="t", n=4, n_tau=1.0, spacing=1.0)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sp, "_estimate", lambda _: final)
+        # ages in the final estimate 1.33, 2.13, 3.0; in the milestones' own 2, 3.2, 3.75
+        assert [t for t, _, _ in sp.candidates(5, d, s)] == ["s5m2", "s5m3.2", "s5m4.5"]
+        assert [t for t, _, _ in sp.candidates(5, d, dict(s, spacing_tau="final"))] == [
+            "s5m2", "s5m4.5"]
+        assert [t for t, _, _ in sp.candidates(5, d, dict(s, n_tau=2.0))] == [
+            "s5m3.2", "s5m4.5"]
+        with pytest.raises(SystemExit, match="spacing_tau"):
+            sp.candidates(5, d, dict(s, spacing_tau="late"))
+
+
+def test_snapshots_page_regenerates_from_committed_data(tmp_path):
+    """The Fig. 4c page from the committed result file: one saved state per z_nr level,
+    the first point at or above it; z_nr re-measured from each saved state equals the
+    curve's; the curve equals the power run of the same packing."""
+    driver.main([str(ROOT / "snapshots"), "--summarise-only", "--out", str(tmp_path)])
+    res = json.loads((tmp_path / "results.json").read_text())
+    levels = [3.8, 3.9, 4.0, 4.2]
+    assert [r["level"] for r in res["snapshots"]] == levels
+    steps = [r["step"] for r in res["snapshots"]]
+    assert steps == sorted(steps) and len(set(steps)) == len(steps)
+    for r in res["snapshots"]:
+        assert r["recorded_z"] >= r["level"] and abs(r["z_nr"] - r["recorded_z"]) < 1e-12
+    assert res["compare"]["points"] == res["compare"]["of"]
+    assert res["compare"]["max_rel_tau"] == 0.0
+    assert (tmp_path / "figures" / "snapshots_s100m3.2.png").stat().st_size > 10_000
