@@ -171,6 +171,17 @@ def test_measure_point_matches_response(soft2d, rattler2d):
         assert abs(row["tau"] - float(r.tau)) <= 1e-12 * max(abs(float(r.tau)), 1e-30)
         assert rel(u, r.u_na) < 1e-6
         assert row["solve_residual"] <= 1e-10
+        assert row["zero_energy"] is False
+
+
+def test_measure_point_flags_zero_energy_states(pack2d):
+    """An unjammed relaxed state (decompressed 4 %, kappa_m = 0) is at zero energy by the
+    minimiser's rule; the jammed packing is not."""
+    loose = relaxed(cl.deform(pack2d, np.eye(2) * 1.04))
+    for st, want in ((loose, True), (relaxed(pack2d), False)):
+        row, _ = measure_point(st, None, Minimiser())
+        assert row["zero_energy"] is want
+        assert (row["energy"] <= Minimiser().p.u_floor * st.positions.shape[0]) is want
 
 
 def test_host_curve_matches_device_curve_on_the_same_strains(soft2d):
@@ -228,6 +239,17 @@ def test_schedule_without_contact_network_does_not_flag_events():
     springs = dict(tau=1e-10, G=1e-7, z_nr=0.0)
     assert sch.has_tangent(springs) and not sch.has_tangent(a)
     assert sch.surprise(springs, dict(tau=0.5e-10, G=1e-7, z_nr=0.0), 1e-4, 5)
+    # a zero-energy state's residual contacts (z_nr 3.6, G and tau at round-off) are no
+    # network: no tangent, no event when they appear or vanish; unless zero_energy_flat
+    # is off, and never for a state above the floor
+    residue = dict(tau=4e-13, G=-2e-12, z_nr=3.6, zero_energy=True)
+    assert sch.network(residue) == 0.0 and not sch.has_tangent(residue)
+    assert not sch.surprise(a, residue, 1e-4, 5) and not sch.surprise(residue, a, 1e-4, 5)
+    assert sch.next_step(1e-3, residue, a, 1e-4, False) == sch.next_step(1e-3, a, a, 1e-4,
+                                                                          False)
+    old = Schedule(zero_energy_flat=False)
+    assert old.has_tangent(residue) and old.surprise(a, residue, 1e-4, 5)
+    assert sch.surprise(a, dict(residue, zero_energy=False), 1e-4, 5)
 
 
 def test_unjammed_curve_steps_grow(pack2d):

@@ -322,6 +322,12 @@ def test_host_curve_path_records_the_common_strains_on_every_curve(reference, tm
             check_spec(dict(SPEC, curve="host", save_z=bad))
     with pytest.raises(ValueError, match="save_z"):
         check_spec(dict(SPEC, save_z=[4.0]))
+    with pytest.raises(ValueError, match="zero_energy_flat"):
+        check_spec(dict(SPEC, curve="host", zero_energy_flat=1))
+    with pytest.raises(ValueError, match="zero_energy_flat"):
+        check_spec(dict(SPEC, zero_energy_flat=True))
+    assert host_schedule(check_spec(dict(SPEC, curve="host", zero_energy_flat=True))
+                         ).zero_energy_flat is True
     spec = dict(SPEC, kappa_m=[1e-5], directions=[1], curve="host", common_dgamma=2e-3,
                 stress_step=0.2, save_states=[0, 2])
     s = check_spec(spec)
@@ -329,6 +335,7 @@ def test_host_curve_path_records_the_common_strains_on_every_curve(reference, tm
     want = np.union1d(pr.log_schedule(1e-4, 1e-2, 3)[1:], 2e-3 * np.arange(1, 5))
     np.testing.assert_allclose(grid, want, rtol=1e-15)
     assert host_schedule(s).common == tuple(grid) and host_schedule(s).stress_step == 0.2
+    assert host_schedule(s).zero_energy_flat is False  # absent from the spec
     path = str(tmp_path / "host.h5")
     _with_cache(reference, path)
     run_scan(spec, path, batched=False, attrs=dict(chain_seed=7, packing="s7m2", seed=99))

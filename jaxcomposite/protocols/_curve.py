@@ -16,9 +16,10 @@ Schedule (:class:`Schedule`), decided before each step from the point just measu
     dGamma = min(dgamma_max, Gamma (10^(1/per_decade) - 1), stress_step tau / slope)
 
 with slope = max(G, the secant dtau/dGamma of the last step); the stress term applies once
-a contact network exists (z_nr > 0) and tau, slope > 0, so in the stiffening regime every
-step raises tau by at most ~stress_step (10 points per half decade of stress at the default
-0.1). After an event (:meth:`Schedule.surprise`: tau off its tangent prediction by more
+a contact network exists (z_nr > 0; not at a zero-energy state, whose contacts are the
+relaxation's residue: :meth:`Schedule.network`) and tau, slope > 0, so in the stiffening
+regime every step raises tau by at most ~stress_step (10 points per half decade of stress
+at the default 0.1). After an event (:meth:`Schedule.surprise`: tau off its tangent prediction by more
 than stress_step |tau|, e.g. a stress drop; z_nr jumping by more than ``dz``; a relaxation
 that needed more than ``hard_steps`` Newton steps) the next step is at most
 ``event_factor`` times the last. Steps never go below ``dgamma_min``. The first point
@@ -83,10 +84,14 @@ def _pairs(state, nl):
 
 
 def measure_point(state: State, nl, mini: Minimiser, rtol: float = 1e-10):
-    """(row dict of CURVE/EXTRA keys without strain and counters, u_na (N, d))."""
+    """(row dict of CURVE/EXTRA keys without strain and counters, u_na (N, d)); the row
+    also says whether the state is at zero energy by the minimiser's rule (``zero_energy``:
+    U/N <= its u_floor, or u_floor_springs with springs)."""
     n, d = state.positions.shape
     out, K, i, j, xi, act = jax.device_get(_observe_jit(state, _pairs(state, nl)))
     row = {k: float(v) for k, v in out.items()}
+    floor = mini.p.u_floor if state.springs.shape[-2] == 0 else mini.p.u_floor_springs
+    row["zero_energy"] = bool(row["energy"] <= floor * n)
     on = np.any(K != 0.0, axis=(1, 2))
     u, res = None, np.inf
     if on.any() and act.any():

@@ -137,6 +137,7 @@ class Schedule(NamedTuple):
     predict_tol: float = 1.0
     max_halvings: int = 4
     common: tuple = ()
+    zero_energy_flat: bool = True
 
     def check(self) -> "Schedule":
         if not 0 < self.strain_min < self.strain_max:
@@ -169,12 +170,22 @@ class Schedule(NamedTuple):
                 return (c - g, c) if c - g <= 1.25 * dg else (dg, None)
         return dg, None
 
-    @staticmethod
-    def has_tangent(row: dict) -> bool:
+    def network(self, row: dict) -> float:
+        """z_nr of the point ``row`` as the schedule reads it: 0 at a zero-energy state
+        (``row["zero_energy"]``, U/N at or below the minimiser's floor) when
+        ``zero_energy_flat``, since the contacts left there are the relaxation's residue
+        (overlaps ~1e-8 <D>, G and tau at round-off) that appear and vanish from one step
+        to the next before shear jamming; else z_nr."""
+        if self.zero_energy_flat and row.get("zero_energy", False):
+            return 0.0
+        return float(row["z_nr"])
+
+    def has_tangent(self, row: dict) -> bool:
         """Whether the point ``row`` has a tangent to predict along: a contact network
-        (z_nr > 0) or a positive modulus (springs). Without either (an unjammed state with
-        kappa_m = 0: G = 0, tau and U the relaxation's residuals) the curve is flat."""
-        return bool(row["z_nr"] > 0 or row["G"] > 0)
+        (:meth:`network` > 0) or a positive modulus (springs). Without either (an unjammed
+        state with kappa_m = 0: G = 0, tau and U the relaxation's residuals) the curve is
+        flat."""
+        return bool(self.network(row) > 0 or row["G"] > 0)
 
     def surprise(self, a: dict, b: dict, dg: float, newton_steps: int) -> bool:
         """An event between points a and b (dg apart): tau off its tangent prediction
@@ -183,7 +194,7 @@ class Schedule(NamedTuple):
         Newton steps. Without a tangent at a (:meth:`has_tangent`) only the last two count."""
         off = self.has_tangent(a) and (abs(b["tau"] - (a["tau"] + a["G"] * dg))
                                  > self.stress_step * abs(a["tau"]))
-        jump = abs(b["z_nr"] - a["z_nr"]) > self.dz
+        jump = abs(self.network(b) - self.network(a)) > self.dz
         return bool(off or jump or newton_steps > self.hard_steps)
 
     def next_step(self, g: float, row: dict, prev: dict | None, last_dg: float,
@@ -205,7 +216,7 @@ class Schedule(NamedTuple):
         slope = row["G"]
         if prev is not None and last_dg > 0:
             slope = max(slope, (row["tau"] - prev["tau"]) / last_dg)
-        if row["z_nr"] > 0 and row["tau"] > 0 and slope > 0:
+        if self.network(row) > 0 and row["tau"] > 0 and slope > 0:
             dg = min(dg, self.stress_step * row["tau"] / slope)
         if event:
             dg = min(dg, self.event_factor * last_dg)

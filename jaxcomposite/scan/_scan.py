@@ -50,6 +50,11 @@ Schedule keys (optional, stored only when given, like the solver keys)::
                             [0, 0.05]
     save_z = [4.0]          curve = "host": also save the state of the first point with
                             z_nr >= each value (4.0 = z_iso in 2D: the crossing), in (0, 12]
+    zero_energy_flat = true curve = "host": the schedule reads a zero-energy state as
+                            unjammed (Schedule.zero_energy_flat, the default of
+                            shear_curve_host), so the residual contacts that come and go
+                            before shear jamming at kappa_m = 0 are not events; false
+                            when absent, the schedule of files written without the key
 """
 
 from __future__ import annotations

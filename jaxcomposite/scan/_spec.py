@@ -24,8 +24,9 @@ DEFAULTS = dict(
 #: optional solver keys (defaults: RelaxParams.newton_method, Context.predict, "refine")
 SOLVER_KEYS = ("newton", "predict", "curve")
 #: optional schedule keys (defaults: Refine.g_rtol, Schedule.stress_step, no linear grid,
-#: no states saved by contact number)
-SCHEDULE_KEYS = ("refine_g_rtol", "stress_step", "common_dgamma", "save_z")
+#: no states saved by contact number, zero-energy contacts read as a network)
+SCHEDULE_KEYS = ("refine_g_rtol", "stress_step", "common_dgamma", "save_z",
+                 "zero_energy_flat")
 #: the curve paths of the ``curve`` key
 CURVES = ("refine", "host")
 
@@ -65,6 +66,12 @@ def check_spec(spec: dict) -> dict:
             raise ValueError(f"scan spec: {k} must be a number in ({lo:g}, {hi:g}], got {v!r}")
         if k in s and s.get("curve", "refine") != "host":
             raise ValueError(f"scan spec: {k} applies to curve = \"host\" only")
+    if "zero_energy_flat" in s:
+        if not isinstance(s["zero_energy_flat"], bool):
+            raise ValueError(f"scan spec: zero_energy_flat must be true or false, got "
+                             f"{s['zero_energy_flat']!r}")
+        if s.get("curve", "refine") != "host":
+            raise ValueError("scan spec: zero_energy_flat applies to curve = \"host\" only")
     if "save_z" in s:
         v = s["save_z"]
         if (not isinstance(v, (list, tuple)) or not v or any(
@@ -152,6 +159,8 @@ def host_schedule(s: dict):
               dgamma_max=float(s["dgamma_max"]), common=tuple(common_strains(s)))
     if "stress_step" in s:
         kw["stress_step"] = float(s["stress_step"])
+    # absent: false, the schedule of the files written before the key existed
+    kw["zero_energy_flat"] = bool(s.get("zero_energy_flat", False))
     return Schedule(**kw).check()
 
 
