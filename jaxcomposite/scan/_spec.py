@@ -46,19 +46,9 @@ _INTS = ("dim", "n", "samples", "seed", "train_cycles", "strain_points", "hs_swe
 _FLOATS = ("strain_min", "strain_max", "dgamma_max")
 
 
-def check_spec(spec: dict) -> dict:
-    """Fill defaults and validate every key; raise ValueError naming the key."""
-    valid = set(DEFAULTS) | set(SOLVER_KEYS) | set(SCHEDULE_KEYS)
-    unknown = sorted(set(spec) - valid)
-    if unknown:
-        raise ValueError(f"scan spec: unknown key(s) {unknown}; valid keys: {sorted(valid)}")
-    s = dict(DEFAULTS, **spec)
-    if "newton" in s and s["newton"] not in ("line", "lm"):
-        raise ValueError(f"scan spec: newton must be 'line' or 'lm', got {s['newton']!r}")
-    if "predict" in s and not isinstance(s["predict"], bool):
-        raise ValueError(f"scan spec: predict must be true or false, got {s['predict']!r}")
-    if "curve" in s and s["curve"] not in CURVES:
-        raise ValueError(f"scan spec: curve must be one of {list(CURVES)}, got {s['curve']!r}")
+def _check_host_keys(s: dict) -> None:
+    """The optional keys of ``curve = "host"`` (stress_step, common_dgamma,
+    zero_energy_flat, save_z): types and ranges, and that the curve is the host one."""
     for k, lo, hi in (("stress_step", 0.0, 1.0), ("common_dgamma", 0.0, 0.05)):
         v = s.get(k)
         if k in s and (isinstance(v, bool) or not isinstance(v, (int, float))
@@ -82,6 +72,22 @@ def check_spec(spec: dict) -> dict:
         if s.get("curve", "refine") != "host":
             raise ValueError("scan spec: save_z applies to curve = \"host\" only")
         s["save_z"] = [float(x) for x in v]
+
+
+def check_spec(spec: dict) -> dict:
+    """Fill defaults and validate every key; raise ValueError naming the key."""
+    valid = set(DEFAULTS) | set(SOLVER_KEYS) | set(SCHEDULE_KEYS)
+    unknown = sorted(set(spec) - valid)
+    if unknown:
+        raise ValueError(f"scan spec: unknown key(s) {unknown}; valid keys: {sorted(valid)}")
+    s = dict(DEFAULTS, **spec)
+    if "newton" in s and s["newton"] not in ("line", "lm"):
+        raise ValueError(f"scan spec: newton must be 'line' or 'lm', got {s['newton']!r}")
+    if "predict" in s and not isinstance(s["predict"], bool):
+        raise ValueError(f"scan spec: predict must be true or false, got {s['predict']!r}")
+    if "curve" in s and s["curve"] not in CURVES:
+        raise ValueError(f"scan spec: curve must be one of {list(CURVES)}, got {s['curve']!r}")
+    _check_host_keys(s)
     if "refine_g_rtol" in s:
         v = s["refine_g_rtol"]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 2:
