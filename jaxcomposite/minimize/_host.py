@@ -145,7 +145,7 @@ class Minimiser:
     def _eval(self, state, nl, R):
         n = R.shape[0]
         pairs = nl.pairs if nl is not None else nb.all_pairs(n)
-        u_floor = self.p.u_floor if state.springs.shape[-2] == 0 else self.p.u_floor_springs
+        u_floor = self.p.floor_for(state)
         self.stats["evaluations"] += 1
         out = evaluate(state, pairs, R, self.p.atol, self.p.rtol, u_floor)
         U, F, K, i, j, tol, mf, u_err = jax.device_get(out)

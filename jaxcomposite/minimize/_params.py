@@ -106,6 +106,11 @@ class RelaxParams:
             raise ValueError("solver: 'sparse' (host SuperLU) serves the damped stage only;"
                              " use newton_method='lm' or solver 'auto' / 'dense' / 'cg'")
 
+    def floor_for(self, state):
+        """The zero-energy rule's U/N floor for ``state``: ``u_floor`` for particles only,
+        ``u_floor_springs`` when it has springs."""
+        return self.u_floor if state.springs.shape[-2] == 0 else self.u_floor_springs
+
     def replace(self, **changes) -> "RelaxParams":
         """A copy with ``changes`` applied (validated like the constructor)."""
         return dataclasses.replace(self, **changes)

@@ -131,7 +131,7 @@ def _kit(state: State, use_nl: bool, p: RelaxParams, batch_axis: str | None) -> 
     # power law (the contact stiffness ~ overlap^(1/2) vanishes), so it is accepted once
     # U/N <= u_floor (overlaps ~1e-8 <D>, pressure ~1e-12). With springs the floor is far
     # lower: spring networks at small strain legitimately store ~kappa_m * strain^2.
-    u_floor = p.u_floor if state.springs.shape[-2] == 0 else p.u_floor_springs
+    u_floor = p.floor_for(state)
 
     def scale_tol(R, nl_):
         """(f_s, tolerance); an (essentially) zero-energy state counts as relaxed."""

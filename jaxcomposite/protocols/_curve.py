@@ -19,8 +19,8 @@ with slope = max(G, the secant dtau/dGamma of the last step); the stress term ap
 a contact network exists (z_nr > 0; not at a zero-energy state, whose contacts are the
 relaxation's residue: :meth:`Schedule.network`) and tau, slope > 0, so in the stiffening
 regime every step raises tau by at most ~stress_step (10 points per half decade of stress
-at the default 0.1). After an event (:meth:`Schedule.surprise`: tau off its tangent prediction by more
-than stress_step |tau|, e.g. a stress drop; z_nr jumping by more than ``dz``; a relaxation
+at the default 0.1). After an event (:meth:`Schedule.surprise`: tau off its tangent
+prediction by more than stress_step |tau|, e.g. a stress drop; z_nr jumping by more than ``dz``; a relaxation
 that needed more than ``hard_steps`` Newton steps) the next step is at most
 ``event_factor`` times the last. Steps never go below ``dgamma_min``. The first point
 (strain 0) is the relaxed start; then strain_min, and on to strain_max. Strains in
@@ -90,8 +90,7 @@ def measure_point(state: State, nl, mini: Minimiser, rtol: float = 1e-10):
     n, d = state.positions.shape
     out, K, i, j, xi, act = jax.device_get(_observe_jit(state, _pairs(state, nl)))
     row = {k: float(v) for k, v in out.items()}
-    floor = mini.p.u_floor if state.springs.shape[-2] == 0 else mini.p.u_floor_springs
-    row["zero_energy"] = bool(row["energy"] <= floor * n)
+    row["zero_energy"] = bool(row["energy"] <= mini.p.floor_for(state) * n)
     on = np.any(K != 0.0, axis=(1, 2))
     u, res = None, np.inf
     if on.any() and act.any():
