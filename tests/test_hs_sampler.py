@@ -139,6 +139,36 @@ def test_continued_chain_equals_one_long_run(opts):
     assert not np.array_equal(one[0][2].chain.s, one[1][2].chain.s)
 
 
+def test_chain_does_not_depend_on_the_cell_grid():
+    """The same event chains on three cell grids (side a from ~D_max to a third of the box)
+    end at the same positions up to round-off (100 chains: before chaos amplifies it): the
+    step cap at the cell's far face plus a - sigma_max (kernel docstring) misses no
+    collision, and the caps add few steps on any grid."""
+    from jaxcomposite.prepare import _hs_ecmc as ek
+    from jaxcomposite.prepare._hs_fast import Work
+    D = sample_diameters(2, 256, 2)
+    _, cell, dg = hard_sphere_liquid(2, D, 0.80, 2, n_sweeps=20, n_equil_sweeps=20,
+                                     sampler="ecmc", sampler_options=ECMC)
+    L, ch = float(cell[0, 0]), dg.chain
+    ends, steps = [], []
+    for nc in (None, 4, 3):
+        w = Work(ch.s, D[ch.lab], ch.lab, D, L, ch.rng)
+        if nc is not None:
+            w.nc, w.nbrc = nc, ek.neighbour_table(nc, 2)
+            w.rebuild()
+        ok = ek.run_cycles(100, 0, 2.0 / L, 0, 0.0, 0, 0.0, 0.0, w.s, w.Ds, w.lab, w.rank,
+                           w.holder, w.u, w.rng, w.nbrc, w.nc, w.sig_max, w.cell, w.slot,
+                           w.members, w.count, w.cnt)
+        assert ok and count_overlaps(w.positions(), D, cell) == 0
+        ends.append(w.u * L)
+        steps.append(int(w.cnt[0]))
+    for u in ends[1:]:
+        np.testing.assert_allclose(u, ends[0], rtol=0, atol=1e-9)
+    assert np.abs(ends[0]).max() > 0.1  # the chains moved
+    # the collisions are the same on every grid; the caps add ~1 step per cell crossed
+    assert max(steps) < 1.05 * min(steps), steps
+
+
 def test_threads_split_the_batch_without_changing_chains():
     """A batch on two threads equals each chain run alone."""
     seeds, N = [1, 2, 3], 64
@@ -173,7 +203,7 @@ def test_dense_pressure_against_eos():
     """phi_eq = 0.80, N = 256 from a lattice: overlap free, Z within the reference EOS
     accuracy plus 3 standard errors (SYH mapping, ~3 % at this density)."""
     D = sample_diameters(7, 256, 2)
-    pos, cell, dg = hard_sphere_liquid(7, D, 0.80, 2, n_sweeps=4000, n_equil_sweeps=1000,
+    pos, cell, dg = hard_sphere_liquid(7, D, 0.80, 2, n_sweeps=20000, n_equil_sweeps=2000,
                                        sampler="ecmc", sampler_options=ECMC, n_z_blocks=8)
     assert abs(packing_fraction(D, cell) - 0.80) < 1e-12
     assert dg.n_overlaps == 0 and count_overlaps(pos, D, cell) == 0

@@ -42,9 +42,14 @@ fails for disks 4 % too small.
 a chain stops a particle at contact up to round-off, and the margin keeps every such pair
 strictly non-overlapping at the true diameters.
 
-Candidates come from a cell list of side ``a = 1 / nc >= max(sigma)``: every particle within
-``sigma_max`` of a point lies in the ``3^d`` cells around that point's cell. A chain step is
-capped at ``a - sigma_max`` (then the candidates are re-read), so no collision is missed.
+Candidates come from a cell list of side ``a = 1 / nc >= max(sigma)``: the ``3^d`` cells
+around the active particle's cell hold every particle within ``sigma_max`` of any point that
+lies less than ``a - sigma_max`` past that cell along the chain's axis. A chain step is capped
+there, at ``(far face of the cell - s_i,k) + a - sigma_max`` (and at ``1/2 - sigma_max``, so a
+partner within reach is ahead in minimum image); then the candidates are re-read, so no
+collision is missed. The cap is at least ``a - sigma_max`` and about one per cell crossed: a
+box whose side is barely a multiple of ``sigma_max`` (``a - sigma_max`` << the free path)
+does not split every flight into many capped steps.
 
 Randomness: the counter-based splitmix64 stream ``word_k = mix(seed + golden (counter + k))``
 (Steele, Lea, Flood, OOPSLA 2014), the same stream as the JAX kernel: the chain's state is
@@ -190,11 +195,15 @@ def event_chain(i, k, ell, s, Ds, u, nbrc, nc, sig_max, cell, slot, members, cou
     ``cnt[0]`` (chain steps: collisions and capped steps), ``cnt[1]`` (chains).
     Returns False on a cell-capacity overflow (the state is then invalid)."""
     dim = s.shape[1]
-    safe = 1.0 / nc - sig_max
+    a = 1.0 / nc
+    margin = a - sig_max  # >= 0: how far past its cell a step may reach (module docstring)
+    half = 0.5 - sig_max  # every candidate ahead within reach is ahead in minimum image
     f = 0.5 * (1.0 + EPS_CONTACT)
     rem = ell
     while rem > 0.0:
-        best = min(rem, safe)  # smallest raw collision distance (may be ~ -1e-16 at contact)
+        edge = (min(int(s[i, k] * nc), nc - 1) + 1) * a - s[i, k]  # to the cell's far face
+        # smallest raw collision distance so far (may be ~ -1e-16 at contact)
+        best = min(rem, edge + margin, half)
         hit = -1
         c = cell[i]
         for o in range(nbrc.shape[1]):
