@@ -94,3 +94,15 @@ def test_snapshots_page_regenerates_from_committed_data(tmp_path):
     assert res["compare"]["points"] == res["compare"]["of"]
     assert res["compare"]["max_rel_tau"] == 0.0
     assert (tmp_path / "figures" / "snapshots_s100m3.2.png").stat().st_size > 10_000
+
+
+def test_chain_row_of_a_chain_before_its_first_production_chunk():
+    """A chain record whose production has not started (no chunk yet) is summarised with
+    NaN rates and zero sweeps instead of failing the page."""
+    from _lib.equilibration import chain_row
+    n = 16
+    d = dict(D=np.ones(n), L=np.float64(5.0), U=np.zeros((1, n, 2)), sweeps=np.float64(0.0),
+             Z=np.zeros(0), acc=np.zeros((0, 2)), wall=np.float64(0.0), moves=np.float64(0.0),
+             milestones={})
+    r = chain_row(1024, 7, d)
+    assert r["sweeps"] == 0.0 and np.isnan(r["acc_swap"]) and np.isnan(r["tau_alpha"])

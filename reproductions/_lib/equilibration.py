@@ -231,7 +231,7 @@ def chain_row(n, s, d):
                 tau_alpha_late=tau_late, tau_alpha_from_start=tau0,
                 prod_over_tau=float(d["sweeps"]) / tau_late,
                 Z=float(np.mean(d["Z"][-5:])) if len(d["Z"]) else float("nan"),
-                acc_swap=float(d["acc"][-1, 1]),
+                acc_swap=float(d["acc"][-1, 1]) if len(d["acc"]) else float("nan"),
                 moves_per_s=float(d["moves"]) / max(float(d["wall"]), 1e-9),
                 hours=float(d["wall"]) / 3600)
 
