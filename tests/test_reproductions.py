@@ -77,6 +77,11 @@ def test_milestone_packings_by_the_final_or_the_milestone_estimate():
             "s5m3.2", "s5m4.5"]
         with pytest.raises(SystemExit, match="spacing_tau"):
             sp.candidates(5, d, dict(s, spacing_tau="late"))
+        # a chain short of final_after (3.07 tau_alpha of production here) gives none yet
+        fin = dict(s, spacing_tau="final")
+        assert sp.candidates(5, d, dict(fin, final_after=3.5)) == []
+        assert [t for t, _, _ in sp.candidates(5, d, dict(fin, final_after=3.0))] == [
+            "s5m2", "s5m4.5"]
 
 
 def test_snapshots_page_regenerates_from_committed_data(tmp_path):

@@ -17,7 +17,9 @@ the chain kept at a milestone (tag ``s<seed>m<m>``) that lies >= ``n_tau`` tau_a
 production and >= ``spacing`` tau_alpha after the previous one taken, both in the chain's
 final tau_alpha estimate; with ``spacing_tau = "milestone"`` (the default) the spacing is
 judged in the tau_alpha the chain had when that milestone was measured instead, so that a
-set does not change as its chain grows. ``only`` restricts a set to some tags. Then the summary of
+set does not change as its chain grows. The final estimate is the one of a chain with
+>= ``final_after`` tau_alpha of production (the chain's own end, e.g. 4.5); a chain short of
+that gives no packings yet. ``only`` restricts a set to some tags. Then the summary of
 :func:`stiffening.summarise` over the set's finished result files (an unfinished file is
 left out, with a message).
 """
@@ -37,7 +39,8 @@ from .common import Page, claim, log, options, rel
 from .equilibration import analyse, load_chain, positions
 
 SET = dict(name=None, title=None, n=None, seeds=None, results=None, packings="milestones",
-           n_tau=2.0, spacing=1.0, spacing_tau="milestone", only=[], scan={}, order="seed")
+           n_tau=2.0, spacing=1.0, spacing_tau="milestone", final_after=0.0, only=[], scan={},
+           order="seed")
 TOP = dict(phi_eq=None, phi=None, chains="chains", liquids="liquids", scan=None, set=None)
 
 
@@ -66,6 +69,9 @@ def candidates(seed, d, s):
     if s["spacing_tau"] not in ("milestone", "final"):
         raise SystemExit(f"set {s['name']}: spacing_tau must be 'milestone' or 'final', "
                          f"got {s['spacing_tau']!r}")
+    if float(d["sweeps"]) < s["final_after"] * est["tau_alpha"] or not np.isfinite(
+            est["tau_alpha"]) and s["final_after"] > 0:
+        return []  # the chain's tau_alpha estimate is not final yet
     out, last = [], -np.inf
     for m, ms in sorted(d["milestones"].items(), key=lambda kv: float(kv[1]["sweeps"])):
         sw = float(ms["sweeps"])
