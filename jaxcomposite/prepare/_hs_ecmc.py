@@ -49,7 +49,10 @@ there, at ``(far face of the cell - s_i,k) + a - sigma_max`` (and at ``1/2 - sig
 partner within reach is ahead in minimum image); then the candidates are re-read, so no
 collision is missed. The cap is at least ``a - sigma_max`` and about one per cell crossed: a
 box whose side is barely a multiple of ``sigma_max`` (``a - sigma_max`` << the free path)
-does not split every flight into many capped steps.
+does not split every flight into many capped steps. With ``nc >= 4`` the column of cells
+behind the active particle along ``k`` is not read: every particle there is behind it in
+minimum image (``b_par < 0``, exactly, since ``cell_of`` is monotone), so the chain is the
+same bit for bit, from 2/3 of the candidates in 2D and 3D.
 
 Randomness: the counter-based splitmix64 stream ``word_k = mix(seed + golden (counter + k))``
 (Steele, Lea, Flood, OOPSLA 2014), the same stream as the JAX kernel: the chain's state is
@@ -199,6 +202,12 @@ def event_chain(i, k, ell, s, Ds, u, nbrc, nc, sig_max, cell, slot, members, cou
     margin = a - sig_max  # >= 0: how far past its cell a step may reach (module docstring)
     half = 0.5 - sig_max  # every candidate ahead within reach is ahead in minimum image
     f = 0.5 * (1.0 + EPS_CONTACT)
+    # the cells one column behind along k (offset -1 on axis k of neighbour_table's order)
+    # hold only particles behind the active one when nc >= 4: they are not read
+    stride = 1
+    for _q in range(dim - 1 - k):
+        stride *= 3
+    behind = nc >= 4
     rem = ell
     while rem > 0.0:
         edge = (min(int(s[i, k] * nc), nc - 1) + 1) * a - s[i, k]  # to the cell's far face
@@ -207,6 +216,8 @@ def event_chain(i, k, ell, s, Ds, u, nbrc, nc, sig_max, cell, slot, members, cou
         hit = -1
         c = cell[i]
         for o in range(nbrc.shape[1]):
+            if behind and (o // stride) % 3 == 0:
+                continue
             cc = nbrc[c, o]
             for m in range(count[cc]):
                 j = members[cc, m]
