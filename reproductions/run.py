@@ -27,10 +27,11 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 from _lib import common  # noqa: E402
-from _lib import (equilibration, finite_size, granular_branch, isotropic,  # noqa: E402
-                  memory, power, snapshots, state_point, stiffening)
+from _lib import (beta, equilibration, finite_size, granular_branch,  # noqa: E402
+                  isotropic, memory, power, snapshots, state_point, stiffening)
 
 EXPERIMENTS = {
+    "beta": beta.run,
     "equilibration": equilibration.run,
     "finite_size": finite_size.run,
     "granular_branch": granular_branch.run,

@@ -111,3 +111,41 @@ def test_chain_row_of_a_chain_before_its_first_production_chunk():
              milestones={})
     r = chain_row(1024, 7, d)
     assert r["sweeps"] == 0.0 and np.isnan(r["acc_swap"]) and np.isnan(r["tau_alpha"])
+
+
+def test_beta_statistics_recover_a_synthetic_collapse():
+    """Curves made as G~ = A0 kappa_m^-beta tau~^(3/2) inside the stiffening regime (and a
+    plateau outside it) give back beta and A at every stiffness; the window is the regime
+    from the first contact network to the z_iso crossing, so the plateau does not enter."""
+    from _lib import beta as bt
+
+    sched = tuple(np.linspace(0.0, 0.02, 41))
+    g = np.asarray(sched)
+    kappas, b0, a0 = [1e-7, 1e-6, 1e-5], 0.68, 3.0
+    curves = []
+    for t, chain in (("s1m2", 1), ("s1m3.2", 1), ("s2m2", 2), ("s3m2", 3)):
+        for k in kappas:
+            tau = k * (1 + 1e3 * g) ** 3 * (1 + 0.01 * chain)  # rises through the regime
+            z = np.where(g < 0.005, 0.0, np.where(g < 0.015, 3.2 + 80 * (g - 0.005), 4.5))
+            G = np.where((z > 0) & (z < 4.0), a0 * k**-b0 * tau**1.5, k)
+            curves.append(dict(strain=g, tau=tau, G=G, z_nr=z, converged=np.ones(g.size),
+                               mean_force=np.zeros(g.size), tag=t, chain=chain,
+                               kappa_m=k, schedule=sched))
+    tables, tags, chains = bt._tables(curves, kappas)
+    assert tags == ["s1m2", "s1m3.2", "s2m2", "s3m2"] and chains == [1, 1, 2, 3]
+    # the mean over packings of a * tau_i^1.5 is not a * mean(tau)^1.5: use one packing per
+    # chain scale (rows of one packing) to test the recovery exactly
+    value, fits = bt._statistics(tables, kappas, np.array([0]), 4.0)
+    assert abs(value["beta"] - b0) < 1e-9
+    for k, (ens, reg, f32, ff) in zip(kappas, fits):
+        assert abs(f32.log10_A - np.log10(a0 * k**-b0)) < 1e-9
+        assert abs(ff.alpha - 1.5) < 1e-9 and f32.n_points > 5
+        assert reg.tau_net > k  # the plateau before the first network is outside
+    # the ensemble of all four: beta is still that of the prefactors (same scaling at
+    # every kappa_m), and a wrong beta in the data is seen
+    value, _ = bt._statistics(tables, kappas, np.arange(4), 4.0)
+    assert abs(value["beta"] - b0) < 1e-6
+    for c in curves:
+        c["G"] = c["G"] * np.where(c["G"] > c["kappa_m"], (c["kappa_m"] / 1e-7) ** -0.1, 1.0)
+    tables, _, _ = bt._tables(curves, kappas)
+    assert abs(bt._statistics(tables, kappas, np.arange(4), 4.0)[0]["beta"] - 0.78) < 1e-6

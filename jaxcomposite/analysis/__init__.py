@@ -1,5 +1,6 @@
 """Curve analysis (numpy, host side): units and normalisation, power-law fits and the stiffening
-exponent, onset and crossings, the network regime and the granular branch, ensemble averages
+exponent, onset and crossings, the network regime and the granular branch, the prefactor
+of the stiffening law and its matrix-stiffness exponent beta, ensemble averages
 and bootstrap errors, and the fixed analysis convention of the stiffening exponent
 (counted points, regime, window grid, plateau, common-schedule ensemble, bootstrap over
 chains, verdict and the other readings; ``reproductions/power/CONVENTION.md``).
@@ -7,6 +8,10 @@ chains, verdict and the other readings; ``reproductions/power/CONVENTION.md``).
 
 
 from ._chains import chain_bootstrap as chain_bootstrap
+from ._collapse import power_law_prefactor as power_law_prefactor
+from ._collapse import Prefactor as Prefactor
+from ._collapse import stiffness_exponent as stiffness_exponent
+from ._collapse import StiffnessExponent as StiffnessExponent
 from ._chains import ChainBootstrap as ChainBootstrap
 from ._common_schedule import EnsembleCurve as EnsembleCurve
 from ._common_schedule import schedule_mean as schedule_mean
