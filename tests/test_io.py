@@ -215,6 +215,31 @@ def test_result_store_round_trip(tmp_path):
     _same(s1, io.load_state(p, "runs/k0.1/phi0.86/s1/+/states/step_29"))
 
 
+def test_annotate_adds_a_later_measurement_and_keeps_what_a_run_has(tmp_path):
+    """annotate sets new or NaN attributes of a finished run (the file rewritten whole,
+    curves and states unchanged), keeps existing ones unless asked, merges a pending part
+    first, and refuses an unknown run and a read-only store."""
+    p = tmp_path / "res.h5"
+    st = _state(2, n=12)
+    with io.open_results(p, SPEC) as rs:
+        rs.write_run("a", dict(_attrs(1), phi_J=float("nan")), _curves(6, 1), states=[(0, st)])
+    with io.open_results(p, SPEC) as rs:
+        rs.write_run("b", _attrs(2), _curves(4, 2))  # pending as a part until annotate
+        assert rs.annotate("a", {"phi_J": 0.8861, "kappa_m": 5.0}) == {"phi_J": 0.8861}
+        assert rs.annotate("a", {"phi_J": 0.9}) == {}  # kept: no longer NaN
+        assert rs.annotate("b", {"phi_J": 0.88}) == {"phi_J": 0.88}
+        assert rs.annotate("a", {"kappa_m": 5.0}, overwrite=True) == {"kappa_m": 5.0}
+        with pytest.raises(KeyError, match="not a finished run"):
+            rs.annotate("c", {"phi_J": 1.0})
+    a, b = io.read_run(p, "a"), io.read_run(p, "b")
+    assert a.attrs["phi_J"] == 0.8861 and a.attrs["kappa_m"] == 5.0 and b.attrs["phi_J"] == 0.88
+    for k, v in _curves(6, 1).items():
+        assert np.array_equal(a.curves[k], v)
+    _same(st, a.states[0][1])
+    with pytest.raises(ValueError, match="read-only"):
+        io.open_results(p, mode="r").annotate("a", {"x": 1.0})
+
+
 def test_spec_refusal_resume_and_no_overwrite(tmp_path):
     p = tmp_path / "res.h5"
     with io.open_results(p, SPEC) as rs:

@@ -149,3 +149,38 @@ def test_beta_statistics_recover_a_synthetic_collapse():
         c["G"] = c["G"] * np.where(c["G"] > c["kappa_m"], (c["kappa_m"] / 1e-7) ** -0.1, 1.0)
     tables, _, _ = bt._tables(curves, kappas)
     assert abs(bt._statistics(tables, kappas, np.arange(4), 4.0)[0]["beta"] - 0.78) < 1e-6
+
+
+@pytest.mark.slow  # a liquid and a jamming-density bisection
+def test_phi_j_of_a_packing_is_measured_once_and_added_to_its_runs(tmp_path):
+    """A set with phi_j = true: the packing's phi_J is measured from its liquid where its
+    sidecar has none, written there and set on the finished runs of its result file; a
+    second call measures nothing (the sidecar holds it)."""
+    from jaxcomposite import io
+    from jaxcomposite.prepare import hard_sphere_liquid, sample_diameters
+    from _lib import state_point as sp
+    from _lib.common import Where
+
+    n = 64
+    D = sample_diameters(3, n, 2)
+    pos, cell, dg = hard_sphere_liquid(3, D, 0.80, 2, n_sweeps=200, n_equil_sweeps=100)
+    L = float(cell[0, 0])
+    s = np.mod(pos / L, 1.0)
+    rec = dict(D=D, L=L, s=s, lab=np.arange(n))  # positions(rec) == pos (mod L)
+    where = Where(folder=tmp_path, data=tmp_path / "data", out=tmp_path)
+    st = dict(sp.SET, name="t", n=n, results="r", phi_j=True)
+    res = where.data / "r"
+    res.mkdir(parents=True)
+    h5 = res / "s3m2.h5"
+    with io.open_results(h5, {"t": 1}) as rs:
+        rs.write_run("k0", dict(kappa_m=0.0, phi=0.85, phi_eq=0.8, seed=3, dim=2, n=n,
+                                direction=1, phi_J=float("nan")),
+                     {k: np.zeros(3) for k in io.CURVES})
+    info = dict(seed=3, tag="s3m2", phi_J=float("nan"))
+    got = sp._phi_j(st, where, "s3m2", rec, info, annotate=True)
+    assert 0.80 < got["phi_J"] < 0.90 and len(got["phi_J_bracket"]) == 2
+    side = json.loads((res / "s3m2.json").read_text())
+    assert side["phi_J"] == got["phi_J"]
+    assert io.read_run(h5, "k0").attrs["phi_J"] == got["phi_J"]
+    again = sp._phi_j(st, where, "s3m2", dict(rec, s=None), info, annotate=False)
+    assert again["phi_J"] == got["phi_J"]  # from the sidecar: the liquid is not read

@@ -56,6 +56,7 @@ import socket
 from typing import NamedTuple
 
 import h5py
+import numpy as np
 
 from . import _provenance as _prov
 from . import _schema as _runs
@@ -196,6 +197,35 @@ class ResultStore:
         self._done.add(key)
         self._pending += os.path.getsize(part)
         self._maybe_merge()
+
+    def annotate(self, run_key: str, attrs: dict, overwrite: bool = False) -> dict:
+        """Add attributes to a finished run: a measurement made after it (e.g. the
+        packing's ``phi_J``). An attribute the run holds already is kept unless its value
+        is NaN or ``overwrite``; the file is rewritten atomically (pending parts merged
+        first). Returns the attributes set (empty: nothing to change).
+
+        Raises:
+          KeyError: ``run_key`` is not a finished run of the file.
+          ValueError: the store is read-only or closed.
+        """
+        if self._lock is None:
+            raise ValueError(f"results file {self.path!r}: store is read-only or closed")
+        key = _store.check_key(run_key)
+        self.consolidate()
+        with h5py.File(self.path, "r") as f:
+            g = f.get(f"{_store.RUNS}/{key}")
+            if not isinstance(g, h5py.Group):
+                raise KeyError(f"run {key!r}: not a finished run of {self.path!r}")
+            old = {k: _prov.pyval(v) for k, v in g.attrs.items()}
+
+        def keep(k):
+            v = old.get(k)
+            return (k in old and not overwrite
+                    and not (isinstance(v, float) and np.isnan(v)))
+
+        new = {k: _prov.attr_value(k, v) for k, v in attrs.items() if not keep(k)}
+        _store.annotate(self.path, {key: new} if new else {})
+        return new
 
     def finished_runs(self) -> set[str]:
         return set(self._done) if self._lock is not None else finished_runs(self.path)

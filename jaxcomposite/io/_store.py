@@ -251,6 +251,29 @@ def merge(path, check_part=None) -> int:
     return len(parts)
 
 
+def annotate(path, updates: dict) -> int:
+    """Set attributes of finished run groups of ``path`` by copy + atomic rename, as
+    :func:`merge` does (the file is never modified in place). ``updates``:
+    ``{run_key: {name: value}}`` (values as h5py stores them). The caller holds the
+    :class:`WriterLock` and has merged the pending parts. Returns the runs changed."""
+    path = os.fspath(path)
+    if not updates:
+        return 0
+    tmp = _tmp_name(parts_dir(path), "merge")
+    try:
+        shutil.copyfile(path, tmp)
+        with h5py.File(tmp, "r+") as f:
+            for key, attrs in updates.items():
+                g = f[f"{RUNS}/{key}"]
+                for k, v in attrs.items():
+                    g.attrs[k] = v
+        commit(tmp, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(tmp)
+    return len(updates)
+
+
 def snapshot(path, visit) -> dict:
     """Consistent read of main file + pending parts.
 

@@ -19,7 +19,11 @@ final tau_alpha estimate; with ``spacing_tau = "milestone"`` (the default) the s
 judged in the tau_alpha the chain had when that milestone was measured instead, so that a
 set does not change as its chain grows. The final estimate is the one of a chain with
 >= ``final_after`` tau_alpha of production (the chain's own end, e.g. 4.5); a chain short of
-that gives no packings yet. ``only`` restricts a set to some tags. Then the summary of
+that gives no packings yet. ``only`` restricts a set to some tags. With ``phi_j = true``
+each packing's phi_J is measured from its liquid (quasi-static Hertz compression, bisected
+to 2e-3 / 64; ~3 min of one core at N = 1024) where its ``<tag>.json`` has none, written
+there, given to the runs sheared after it and added to the runs already in its result file
+(:meth:`jaxcomposite.io.ResultStore.annotate`; a value a run holds is kept). Then the summary of
 :func:`stiffening.summarise` over the set's finished result files (an unfinished file is
 left out, with a message).
 """
@@ -31,16 +35,17 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxcomposite import scan
+from jaxcomposite import io, scan
 from jaxcomposite.plots import plot_results_file
 
 from . import stiffening
 from .common import Page, claim, log, options, rel
 from .equilibration import analyse, load_chain, positions
+from .memory import measure_sample
 
 SET = dict(name=None, title=None, n=None, seeds=None, results=None, packings="milestones",
            n_tau=2.0, spacing=1.0, spacing_tau="milestone", final_after=0.0, only=[], scan={},
-           order="seed")
+           order="seed", phi_j=False)
 TOP = dict(phi_eq=None, phi=None, chains="chains", liquids="liquids", scan=None, set=None)
 
 
@@ -126,6 +131,29 @@ def _shear(cfg, s, where, tag, rec, info):
     scan.run_scan(spec, str(path), progress=True, attrs=_provenance(info))
 
 
+def _phi_j(s, where, tag, rec, info, annotate):
+    """The packing's info with phi_J: from its ``<tag>.json`` if measured there, else
+    measured now and written; with ``annotate`` also set on the runs of its finished result
+    file that have none (module docstring)."""
+    res = where.data / s["results"]
+    info_path = res / f"{tag}.json"
+    if info_path.exists():
+        info = json.loads(info_path.read_text())
+    if not np.isfinite(float(info.get("phi_J", np.nan))):
+        log(f"{s['name']} {tag}: measuring phi_J")
+        cell = np.eye(2) * float(rec["L"])
+        r = measure_sample(positions(rec), np.asarray(rec["D"]), cell, None, float("inf"))
+        info = dict(info, phi_J=r["phi_J"], phi_J_bracket=r["phi_J_bracket"])
+        res.mkdir(parents=True, exist_ok=True)
+        info_path.write_text(json.dumps(info, indent=1) + "\n")
+        log(f"  phi_J = {r['phi_J']:.5f} ({r['t_phiJ']:.0f} s)")
+    if annotate:
+        with io.open_results(res / f"{tag}.h5") as rs:
+            for key in sorted(rs.finished_runs()):
+                rs.annotate(key, {"phi_J": float(info["phi_J"])})
+    return info
+
+
 def _provenance(info):
     """Run attributes naming a packing's sample: the chain, the milestone (tau_alpha of
     production when it was kept; -1 for a chain's end state), the production sweeps, the
@@ -169,9 +197,11 @@ def run_set(cfg, s, where):
             if not mine:  # another process shears it
                 log(f"{s['name']} {tag}: claimed by another process, skipped")
                 continue
-            if path.exists() and scan.curves_done(path)[0] == scan.curves_done(path)[1]:
-                continue
-            _shear(cfg, s, where, tag, rec, info)
+            done = path.exists() and scan.curves_done(path)[0] == scan.curves_done(path)[1]
+            if s["phi_j"]:
+                info = _phi_j(s, where, tag, rec, info, annotate=done)
+            if not done:
+                _shear(cfg, s, where, tag, rec, info)
 
 
 def packing_order(path):
