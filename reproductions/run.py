@@ -28,7 +28,8 @@ sys.path.insert(0, str(HERE))
 
 from _lib import common  # noqa: E402
 from _lib import (beta, equilibration, finite_size, granular_branch,  # noqa: E402
-                  isotropic, memory, power, snapshots, state_point, stiffening)
+                  isotropic, memory, power, pure_shear, snapshots, state_point,
+                  stiffening)
 
 EXPERIMENTS = {
     "beta": beta.run,
@@ -38,6 +39,7 @@ EXPERIMENTS = {
     "isotropic": isotropic.run,
     "memory": memory.run,
     "power": power.run,
+    "pure_shear": pure_shear.run,
     "snapshots": snapshots.run,
     "state_point": state_point.run,
     "stiffening": stiffening.run,

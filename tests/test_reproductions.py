@@ -184,3 +184,23 @@ def test_phi_j_of_a_packing_is_measured_once_and_added_to_its_runs(tmp_path):
     assert io.read_run(h5, "k0").attrs["phi_J"] == got["phi_J"]
     again = sp._phi_j(st, where, "s3m2", dict(rec, s=None), info, annotate=False)
     assert again["phi_J"] == got["phi_J"]  # from the sidecar: the liquid is not read
+
+
+def test_pure_shear_threshold_and_matching():
+    """eps_c is where the mean z_nr at rest first exceeds z_iso, linear between the
+    bracketing eps; only packings with every eps are kept; a first point off Gamma = 0 is
+    refused."""
+    from _lib import pure_shear as ps
+
+    eps = [0.0, 0.005, 0.01]
+    z0 = np.array([[3.6, 3.8], [3.9, 3.9], [4.2, 4.4]])  # (eps, packings): mean 3.7, 3.9, 4.3
+    assert abs(ps.threshold(eps, z0, [0, 1], 4.0) - (0.005 + 0.005 * 0.1 / 0.4)) < 1e-12
+    assert abs(ps.threshold(eps, z0, [0, 0], 4.0) - (0.005 + 0.005 * 0.1 / 0.3)) < 1e-12
+    assert np.isnan(ps.threshold(eps, z0[:2], [0, 1], 4.0))
+    cur = [dict(tag=t, eps=e, chain=int(t[1])) for t in ("s1m2", "s2m2") for e in eps]
+    cur.append(dict(tag="s3m2", eps=0.0, chain=3))  # lacks two eps: left out
+    ens, tags, chains = ps.matched(cur, eps)
+    assert tags == ["s1m2", "s2m2"] and chains == [1, 2] and len(ens[0.005]) == 2
+    assert ps.z_at_rest(dict(strain=np.array([0.0, 1e-5]), z_nr=np.array([3.9, 4.0]))) == 3.9
+    with pytest.raises(SystemExit, match="not at Gamma = 0"):
+        ps.z_at_rest(dict(strain=np.array([1e-5]), z_nr=np.array([3.9]), file="f", run="r"))

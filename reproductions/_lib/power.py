@@ -46,7 +46,8 @@ def chain_of(path: Path):
 
 def load_curves(where, files):
     """[curve dict] of the finished files: arrays of KEYS (tau~, G~ normalised by G_p),
-    with file, run, chain, n, kappa_m, direction; and the files left out."""
+    with file, run, chain, n, kappa_m, eps (the post-cure pure shear), direction; and the
+    files left out."""
     curves, left_out = [], []
     paths = []
     for name in files:  # a name with * or ? is a glob pattern under the data root
@@ -80,6 +81,7 @@ def load_curves(where, files):
                                n=int(attrs["n"]),
                                dim=int(attrs.get("dim", 2)),
                                kappa_m=float(attrs["kappa_m"]),
+                               eps=float(attrs.get("post_pure_shear", 0.0)),
                                direction=DIRS[int(attrs.get("direction", 1))]))
     return curves, left_out
 
