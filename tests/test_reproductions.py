@@ -204,3 +204,26 @@ def test_pure_shear_threshold_and_matching():
     assert ps.z_at_rest(dict(strain=np.array([0.0, 1e-5]), z_nr=np.array([3.9, 4.0]))) == 3.9
     with pytest.raises(SystemExit, match="not at Gamma = 0"):
         ps.z_at_rest(dict(strain=np.array([1e-5]), z_nr=np.array([3.9]), file="f", run="r"))
+
+
+def test_jamming_check_flags_a_packing_whose_phi_j_contradicts_its_start(tmp_path):
+    """phi_J < phi must go with a kappa_m = 0 curve jammed at Gamma = 0, and phi_J > phi with
+    an unjammed one; a packing where they disagree is named."""
+    from jaxcomposite import io
+    from _lib import state_point as sp
+
+    files = []
+    for tag, pj, p0, z0 in (("s1m2", 0.884, 1e-8, 4.01), ("s2m2", 0.886, 0.0, 0.0),
+                            ("s3m2", 0.887, 1e-8, 4.02), ("s4m2", float("nan"), 0.0, 0.0)):
+        h5 = tmp_path / f"{tag}.h5"
+        with io.open_results(h5, {"t": 1}) as rs:
+            c = {k: np.zeros(2) for k in io.CURVES}
+            c["pressure"], c["z_nr"] = np.array([p0, p0]), np.array([z0, z0])
+            rs.write_run("k0", dict(kappa_m=0.0, phi=0.885, phi_eq=0.86, seed=1, dim=2, n=4,
+                                    direction=1), c)
+        files.append((h5, dict(phi_J=pj)))
+    rows, odd = sp.jamming_check(files, 0.885)
+    assert [j for _, _, j in rows] == [True, False, True, False]
+    assert odd == [tmp_path / "s3m2.h5"]
+    md = sp._jamming_md(files, 0.885)
+    assert "measured for 3 of 4" in md and "s3m2.h5" in md

@@ -226,6 +226,38 @@ def finished_files(where, s):
     return out
 
 
+def jamming_check(files, phi):
+    """Per packing: phi_J (NaN where not measured) and whether its kappa_m = 0 curves start
+    jammed (p > 0, z_nr >= 2d - 0.1 at Gamma = 0; None without such a curve); and the
+    packings where phi_J < phi and jammed-at-rest disagree (a jammed packing must have
+    phi_J <= phi)."""
+    rows, odd = [], []
+    for p, u in files:
+        j = None
+        for _, a, c in io.iter_runs(p):
+            if float(a["kappa_m"]) == 0.0:
+                j = bool(j) or (float(c["pressure"][0]) > 1e-12
+                                and float(c["z_nr"][0]) >= 2 * int(a.get("dim", 2)) - 0.1)
+        pj = float(u.get("phi_J", np.nan))
+        rows.append((p, pj, j))
+        if np.isfinite(pj) and j is not None and (pj < phi) != j:
+            odd.append(p)
+    return rows, odd
+
+
+def _jamming_md(files, phi):
+    rows, odd = jamming_check(files, phi)
+    known = [(p, pj, j) for p, pj, j in rows if np.isfinite(pj) and j is not None]
+    if not known:
+        return "phi_J not measured yet for these packings."
+    below = sum(pj < phi for _, pj, _ in known)
+    jam = sum(bool(j) for _, _, j in known)
+    return (f"phi_J measured for {len(known)} of {len(rows)} packings: {below} have phi_J < phi "
+            f"= {phi:g}, {jam} start jammed at Gamma = 0 (kappa_m = 0); "
+            + ("the two agree for every one." if not odd else "they disagree for "
+               + ", ".join(f"`{rel(p)}`" for p in odd) + "."))
+
+
 def _liquids_md(files):
     return "\n".join(
         f"- `{rel(p)}`: liquid {u.get('tag', p.stem)}, production "
@@ -259,7 +291,7 @@ def run(cfg, where):
         figs += f_s
         md += [f"### {s['title']}", "", stiffening.table(rows), "",
                f"Packings ({len(files)}; result file, the liquid it came from):", "",
-               _liquids_md(files), "",
+               _liquids_md(files), "", _jamming_md(files, float(cfg["phi"])), "",
                " ".join(f"![{s['name']}: {Path(f).name}]({Path(f).relative_to(where.out)})"
                         for f in f_s), ""]
         payload["sets"][s["name"]] = dict(files=[rel(p) for p in paths],
