@@ -7,6 +7,8 @@ the sparse assembly and factorisations; the package's device minimiser ``relax``
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 from conftest import cured, random_state, rel, relaxed, response
@@ -219,6 +221,48 @@ def test_stress_schedule_density(soft2d):
         assert float(response(st, with_G=False).z_nr) == pytest.approx(z[k], abs=1e-12)
     with pytest.raises(ValueError, match="save_z"):
         shear_curve_host(soft2d, schedule=sch, save_z=(0.0,))
+
+
+def test_checkpointed_curve_continues_where_it_was_stopped(soft2d, tmp_path, monkeypatch):
+    """A curve stopped mid-way (here: an interrupt after 12 points, a checkpoint after every
+    point) and called again with its checkpoint goes on from it: the same steps and strains
+    as an uninterrupted curve, tau and G equal to round-off, the saved states at the same
+    rows; the checkpoint is deleted at the end, and another curve's checkpoint is refused."""
+    from jaxcomposite.protocols import _curve
+
+    sch = Schedule(strain_min=1e-4, strain_max=0.006)
+    kw = dict(schedule=sch, save_at=(0, 5, -1), save_z=(3.5,), return_stats=True)
+    ref, ref_saved, _, ref_st = shear_curve_host(soft2d, **kw)
+    ck = str(tmp_path / "curve.ckpt.h5")
+    real, calls = _curve.measure_point, {"n": 0}
+
+    def stop_after_12(*a, **k):
+        calls["n"] += 1
+        if calls["n"] > 12:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(_curve, "measure_point", stop_after_12)
+    with pytest.raises(KeyboardInterrupt):
+        shear_curve_host(soft2d, checkpoint=ck, checkpoint_s=0.0, **kw)
+    monkeypatch.setattr(_curve, "measure_point", real)
+    assert os.path.exists(ck)
+    with pytest.raises(ValueError, match="another curve"):
+        shear_curve_host(soft2d, direction=-1, checkpoint=ck, **kw)
+    calls["n"] = -10**9  # count only
+    monkeypatch.setattr(_curve, "measure_point", stop_after_12)
+    c, saved, _, st = shear_curve_host(soft2d, checkpoint=ck, checkpoint_s=0.0, **kw)
+    assert not os.path.exists(ck)
+    assert len(c["strain"]) == len(ref["strain"]) > 12
+    assert calls["n"] + 10**9 == len(ref["strain"]) - 12  # went on from the 12 points
+    np.testing.assert_allclose(c["strain"], ref["strain"], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(c["tau"], ref["tau"], rtol=1e-6, atol=1e-15)
+    np.testing.assert_allclose(c["G"], ref["G"], rtol=1e-5, atol=1e-12)
+    assert [k for k, _ in saved] == [k for k, _ in ref_saved]
+    for (_, a), (_, b) in zip(saved, ref_saved):
+        np.testing.assert_allclose(np.asarray(a.positions), np.asarray(b.positions),
+                                   rtol=0, atol=1e-9)
+    assert st["newton_steps"] >= ref_st["newton_steps"] * 0.9  # counters carried over
 
 
 def test_schedule_without_contact_network_does_not_flag_events():

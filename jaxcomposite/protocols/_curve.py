@@ -45,8 +45,9 @@ from ..mechanics._contacts import contact_info
 from ..mechanics._energy import energy
 from ..mechanics._response import active_particles, response, stress_tau_pressure
 from ..mechanics._state import State
-from ..minimize._host import Minimiser, _project
+from ..minimize._host import Minimiser, Region, _project
 from ..minimize._relax import RelaxParams
+from . import _checkpoint as _ck
 from ._paths import CURVE_KEYS, EXTRA_KEYS
 from ._schedule import Schedule, check_strains
 from ..minimize._host import _rebuild, _stale
@@ -207,7 +208,8 @@ def shear_curve_host(state: State, strains=None, direction: int = 1,
                      schedule: Schedule = Schedule(), params: RelaxParams | None = None,
                      backend: str = "auto", strain_max: float | None = None,
                      dense_max: int = 128, skin: float = 0.3, save_at=(0, -1), save_strains=(),
-                     save_z=(), return_stats: bool = False, progress: bool = False):
+                     save_z=(), return_stats: bool = False, progress: bool = False,
+                     checkpoint: str | None = None, checkpoint_s: float = 600.0):
     """Quasi-static simple shear of ``state`` on the host path (see the module docstring).
 
     Args:
@@ -219,7 +221,9 @@ def shear_curve_host(state: State, strains=None, direction: int = 1,
         the end) whose states are returned; save_strains: also the states at these
         strains (|Gamma|, e.g. points of ``schedule.common``); save_z: also, for each z,
         the state of the first point with z_nr >= z (4 = z_iso in 2D: the crossing);
-        progress: print a line per point.
+        progress: print a line per point; checkpoint: a file the curve writes at most every
+        ``checkpoint_s`` seconds and continues from when it exists (deleted at the end;
+        :mod:`jaxcomposite.protocols._checkpoint`).
     Returns:
       (curves: dict of 1-D arrays with CURVE_KEYS + EXTRA_KEYS, [(row, State)], final
       State), and with ``return_stats`` a dict of counters (newton_steps, factorisations,
@@ -232,20 +236,15 @@ def shear_curve_host(state: State, strains=None, direction: int = 1,
     if strain_max is not None:
         schedule = schedule._replace(strain_max=float(strain_max))
     schedule = schedule.check()
-    n, d = state.positions.shape
-    nl = None if n <= dense_max else nb.allocate(state.positions, state.cell, state.diameters,
-                                                 skin=skin)
     mini = Minimiser(params, backend)
-    targets = None
-    if strains is not None:
-        targets = list(check_strains(strains))
-    state, nl, ok, ns = mini.relax(state, nl)
-    rows, states = [], []
-    row, u = measure_point(state, nl, mini)
-    row.update(strain=0.0, converged=ok, iterations=0, newton_steps=ns)
-    rows.append(row)
-    states.append(state)
-    g, prev, last_dg, event = 0.0, None, 0.0, False
+    targets = None if strains is None else list(check_strains(strains))
+    kept = _ck.Kept(save_at, save_strains, save_z)
+    fp = None if checkpoint is None else _ck.fingerprint(
+        state, direction, schedule, targets, mini.p, backend, dense_max, skin)
+    saver = _ck.Saver(checkpoint, fp, checkpoint_s)
+    rows, state, nl, u, loop = _begin(state, mini, kept, checkpoint, fp, dense_max, skin)
+    g, last_dg, event, ns = loop["g"], loop["last_dg"], loop["event"], loop["ns"]
+    row, prev = rows[-1], (rows[-2] if len(rows) > 1 else None)
     g_end = targets[-1] if targets is not None else schedule.strain_max
     while g < g_end * (1 - 1e-12):
         if targets is not None:
@@ -270,23 +269,47 @@ def shear_curve_host(state: State, strains=None, direction: int = 1,
         event = schedule.surprise(_along(row, direction), _along(new, direction), dg, ns)
         prev, row, last_dg = row, new, dg
         rows.append(row)
-        states.append(state)
+        kept.add(len(rows) - 1, row, state)
+        saver.maybe(rows, kept, state, u, dict(g=g, last_dg=last_dg, event=bool(event),
+                                               ns=int(ns)), mini)
         if progress:
             print(f"shear: strain {g:.4e} tau {row['tau']:.3e} G {row['G']:.3e} z_nr "
                   f"{row['z_nr']:.2f} newton {ns} converged {ok} {mini.stats}", flush=True)
     curves = {k: np.asarray([r[k] for r in rows]) for k in CURVE_KEYS + EXTRA_KEYS}
-    saved = [(k, states[k]) for k in _saved_rows(curves, save_at, save_strains, save_z)]
+    saved = [(k, kept.states[k]) for k in _saved_rows(curves, save_at, save_strains, save_z)]
+    saver.done()
     if return_stats:
         return curves, saved, state, dict(mini.stats, points=len(rows))
     return curves, saved, state
 
 
+def _begin(state, mini, kept, checkpoint, fp, dense_max, skin):
+    """(rows, state, nl, u, loop scalars) where the curve starts: its checkpoint if there
+    is one (:mod:`._checkpoint`), else the relaxed start as the first point."""
+    got = None if checkpoint is None else _ck.load(checkpoint, fp, kept)
+    if got is not None:
+        rows, state, u, loop, region, stats = got
+        mini.region = Region(*region)
+        mini.stats.update(stats)
+    n = state.positions.shape[0]
+    nl = None if n <= dense_max else nb.allocate(state.positions, state.cell, state.diameters,
+                                                 skin=skin)
+    if got is not None:
+        return rows, state, nl, u, loop
+    state, nl, ok, ns = mini.relax(state, nl)
+    row, u = measure_point(state, nl, mini)
+    row.update(strain=0.0, converged=ok, iterations=0, newton_steps=ns)
+    kept.add(0, row, state)
+    return [row], state, nl, u, dict(g=0.0, last_dg=0.0, event=False, ns=int(ns))
+
+
 def _saved_rows(curves, save_at, save_strains, save_z) -> list:
     """Sorted row indices whose states a curve returns: the rows ``save_at`` (negative from
-    the end), the rows at the strains ``save_strains`` (a common strain is landed on
-    exactly) and the first row with z_nr >= z for each z of ``save_z`` reached."""
+    the end; an index past the end is none), the rows at the strains ``save_strains`` (a
+    common strain is landed on exactly) and the first row with z_nr >= z for each z of
+    ``save_z`` reached."""
     n = len(curves["strain"])
-    idx = {k % n for k in save_at}
+    idx = {k % n for k in save_at if -n <= k < n}
     at = np.abs(curves["strain"])
     for g_s in save_strains:
         idx |= set(np.flatnonzero(np.abs(at - g_s) <= 1e-9 * max(g_s, 1e-300)).tolist())

@@ -237,7 +237,8 @@ def _group(remaining: list) -> dict:
 
 def _cost(w0, c0, stats) -> dict:
     """What one host-path curve cost, as run attributes: wall and CPU seconds of this
-    process (cure included), Newton steps, factorisations and FIRE iterations."""
+    process (cure included; for a curve continued from its checkpoint, the part after it),
+    Newton steps, factorisations and FIRE iterations (the whole curve's)."""
     return dict(wall_s=time.perf_counter() - w0, cpu_s=time.process_time() - c0,
                 newton_steps=int(stats["newton_steps"]),
                 factorisations=int(stats["factorisations"]),
@@ -262,21 +263,28 @@ def _writer(store, bar, extra_attrs=None):
     return write
 
 
-def _run_group(us, is_zero, packing, plan, ctx, batch_curves, ndev, write, progress):
+def _run_group(us, is_zero, packing, plan, ctx, batch_curves, ndev, write, progress,
+               cache=None):
     """Shear every curve of one group (:func:`_group`) from its uncured ``packing``: one by
     one (kappa_m = 0, a single curve, unbatched runs, post-cure pure shear), else as one
-    vmapped batch over kappa_m, sharded over ``ndev`` local devices."""
+    vmapped batch over kappa_m, sharded over ``ndev`` local devices. A host-path curve
+    keeps a checkpoint in ``<cache>/curves/`` while it runs, so an interrupted scan goes on
+    from inside the curve."""
     strains, save, refine, dgamma_max, host, save_z = plan
     ps, d = us[0].prep, us[0].direction
     if host is not None:  # host trust-region Newton, stress-placed points, one by one
         for u in us:
             w0, c0 = time.perf_counter(), time.process_time()
             state = _post(cure(packing, u.kappa_m), ps, ctx)
+            ck = None
+            if cache is not None:
+                os.makedirs(os.path.join(cache, "curves"), exist_ok=True)
+                ck = os.path.join(cache, "curves", u.run_key.replace("/", "~") + ".h5")
             c, sv, _, st = shear_curve_host(state, direction=d, schedule=host,
                                             params=ctx.params, save_at=(),
                                             save_strains=[strains[k] for k in save],
                                             save_z=save_z, return_stats=True,
-                                            progress=progress)
+                                            progress=progress, checkpoint=ck)
             write(u, c, sv, _cost(w0, c0, st))
         return
     if is_zero or len(us) == 1 or not batch_curves or ps.post_pure_shear:
@@ -353,7 +361,8 @@ def run_scan(spec: dict, out: str, progress: bool = False, ctx: pr.Context = pr.
         write = _writer(store, bar, attrs)
         for (pkey, _, _, is_zero), us in _group(remaining).items():
             packing = cached_packing(cache, pkey, us[0].prep, progress)
-            _run_group(us, is_zero, packing, plan, ctx, batch_curves, ndev, write, progress)
+            _run_group(us, is_zero, packing, plan, ctx, batch_curves, ndev, write, progress,
+                       cache)
         if bar is not None:
             bar.close()
     return out
