@@ -156,6 +156,10 @@ def run(cfg, where):
           f"{cfg['paper_beta']:g}. {len(tags)} packings of {len(set(chains))} chains, N = "
           f"{cfg['n']}, direction {cfg['direction']}; bootstrap over chains "
           f"({b.n_finite} of {len(b.replicas)} resamples finite).", "",
+          f"With alpha free the fitted exponent runs from {min(f[3].alpha for f in fits):.2f} "
+          f"to {max(f[3].alpha for f in fits):.2f} over the stiffnesses; its A has units "
+          "G~ / tau~^alpha, so the slope of that A on kappa_m compares like with like only "
+          "where alpha is one value.", "",
           md_table(_rows(kappas, fits, boots, tags), COLS), "",
           f"![beta]({figs[0].relative_to(where.out)})", "",
           "Packings: " + ", ".join(f"`{t}`" for t in tags) + ".", ""]
