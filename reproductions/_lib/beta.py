@@ -22,7 +22,7 @@ import numpy as np
 from jaxcomposite import analysis
 
 from .common import Page, log, md_table, options
-from .power import load_curves
+from .power import load_curves, matched
 
 TOP = dict(files=None, kappa_m=None, direction="R", n=1024, paper_beta=0.68)
 
@@ -30,18 +30,11 @@ TOP = dict(files=None, kappa_m=None, direction="R", n=1024, paper_beta=0.68)
 def _tables(curves, kappas):
     """{kappa_m: ScheduleTable} over the matched packings (rows in ``tags`` order), the
     tags and their chains."""
-    by = {}
-    for c in curves:
-        by.setdefault(c["tag"], {})[c["kappa_m"]] = c
-    tags = sorted(t for t, m in by.items() if all(k in m for k in kappas))
-    if len(tags) < 2:
-        raise SystemExit(f"beta: {len(tags)} packing(s) have a finished curve at every "
-                         f"kappa_m of the config: need >= 2")
-    chains = [by[t][kappas[0]]["chain"] for t in tags]
-    sched = by[tags[0]][kappas[0]]["schedule"]
-    if sched is None or any(by[t][k]["schedule"] != sched for t in tags for k in kappas):
+    ens, tags, chains = matched(curves, "kappa_m", kappas, "beta")
+    sched = ens[kappas[0]][0]["schedule"]
+    if sched is None or any(c["schedule"] != sched for k in kappas for c in ens[k]):
         raise SystemExit("beta: the curves must share one host-path schedule (common strains)")
-    tables = {k: analysis.schedule_table([by[t][k] for t in tags], schedule=np.asarray(sched))
+    tables = {k: analysis.schedule_table(ens[k], schedule=np.asarray(sched))
               for k in kappas}
     return tables, tags, chains
 

@@ -86,6 +86,21 @@ def load_curves(where, files):
     return curves, left_out
 
 
+def matched(curves, field, values, what):
+    """{value: [curves in tag order]}, the tags and their chains: the packings (``tag``)
+    holding a curve at every value of ``field`` (e.g. kappa_m, eps); ``what`` names the
+    experiment in the message when fewer than 2 do."""
+    by = {}
+    for c in curves:
+        by.setdefault(c["tag"], {})[c[field]] = c
+    tags = sorted(t for t, m in by.items() if all(v in m for v in values))
+    if len(tags) < 2:
+        raise SystemExit(f"{what}: {len(tags)} packing(s) have a finished curve at every "
+                         f"{field} of the config: need >= 2")
+    return ({v: [by[t][v] for t in tags] for v in values}, tags,
+            [by[t][values[0]]["chain"] for t in tags])
+
+
 def ensembles(curves):
     """{(N, kappa_m, direction): [curves]}, with (N, kappa_m, "R+L") where both exist."""
     out = defaultdict(list)

@@ -21,22 +21,15 @@ from jaxcomposite import analysis
 
 from .common import Page, log, md_table, options
 from .power import analyse, load_curves
+from .power import matched as _matched
 
 TOP = dict(files=None, eps=None, kappa_m=1e-7, direction="R", n=1024, paper_eps_c=0.0065)
 
 
 def matched(curves, eps):
     """{eps: [curves in tag order]}, the tags and their chains: the packings holding a curve
-    at every eps."""
-    by = {}
-    for c in curves:
-        by.setdefault(c["tag"], {})[c["eps"]] = c
-    tags = sorted(t for t, m in by.items() if all(e in m for e in eps))
-    if len(tags) < 2:
-        raise SystemExit(f"pure_shear: {len(tags)} packing(s) have a finished curve at every "
-                         f"eps of the config: need >= 2")
-    return {e: [by[t][e] for t in tags] for e in eps}, tags, [by[t][eps[0]]["chain"]
-                                                              for t in tags]
+    at every eps (:func:`power.matched`)."""
+    return _matched(curves, "eps", eps, "pure_shear")
 
 
 def z_at_rest(curve) -> float:
