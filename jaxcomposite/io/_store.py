@@ -217,6 +217,21 @@ def write_part(path, key: str, root_attrs: dict, fill) -> str:
     return final
 
 
+def _rewrite(path: str, edit) -> None:
+    """Apply ``edit(h5file)`` to a copy of ``path`` and rename the copy over it
+    (fsync'd, atomic): the file is never modified in place, so a kill leaves the old or
+    the new file, never a torn one."""
+    tmp = _tmp_name(parts_dir(path), "merge")
+    try:
+        shutil.copyfile(path, tmp)
+        with h5py.File(tmp, "r+") as f:
+            edit(f)
+        commit(tmp, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(tmp)
+
+
 def merge(path, check_part=None) -> int:
     """Fold every pending part into ``path`` by copy + atomic rename. Returns #merged.
 
@@ -227,24 +242,20 @@ def merge(path, check_part=None) -> int:
     parts = list_parts(path)
     if not parts:
         return 0
-    tmp = _tmp_name(parts_dir(path), "merge")
-    try:
-        shutil.copyfile(path, tmp)
-        with h5py.File(tmp, "r+") as f:
-            runs = f.require_group(RUNS)
-            for key, p in sorted(parts.items()):
-                if key in runs:  # merged before a kill that preceded the delete
-                    continue
-                with h5py.File(p, "r") as pf:
-                    if check_part is not None:
-                        check_part(pf)
-                    head, _, name = key.rpartition("/")
-                    parent = runs.require_group(head) if head else runs
-                    parent.copy(pf[f"{RUNS}/{key}"], name)
-        commit(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(tmp)
+
+    def fold(f):
+        runs = f.require_group(RUNS)
+        for key, p in sorted(parts.items()):
+            if key in runs:  # merged before a kill that preceded the delete
+                continue
+            with h5py.File(p, "r") as pf:
+                if check_part is not None:
+                    check_part(pf)
+                head, _, name = key.rpartition("/")
+                parent = runs.require_group(head) if head else runs
+                parent.copy(pf[f"{RUNS}/{key}"], name)
+
+    _rewrite(path, fold)
     for p in parts.values():
         with contextlib.suppress(FileNotFoundError):
             os.remove(p)
@@ -259,18 +270,14 @@ def annotate(path, updates: dict) -> int:
     path = os.fspath(path)
     if not updates:
         return 0
-    tmp = _tmp_name(parts_dir(path), "merge")
-    try:
-        shutil.copyfile(path, tmp)
-        with h5py.File(tmp, "r+") as f:
-            for key, attrs in updates.items():
-                g = f[f"{RUNS}/{key}"]
-                for k, v in attrs.items():
-                    g.attrs[k] = v
-        commit(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(tmp)
+
+    def set_attrs(f):
+        for key, attrs in updates.items():
+            g = f[f"{RUNS}/{key}"]
+            for k, v in attrs.items():
+                g.attrs[k] = v
+
+    _rewrite(path, set_attrs)
     return len(updates)
 
 

@@ -242,6 +242,9 @@ class Minimiser:
             # energy's round-off - the mean force falls while the energy does not rise
             good = (resolved and rho > 1e-4) or (evn["U"] <= ev["U"] + roundoff
                                                  and evn["mf"] < ev["mf"])
+            alt = self._alternative(state, nl, R, H, F, ev, evn, good, lam, reg.radius, stale)
+            if alt is not None:  # a step found otherwise (none here; see _alternative)
+                (Rn, evn, dmax), good, resolved, capped, rho = alt, True, False, True, 1.0
             if good and resolved and 1.05 < rho < 2.0 and not capped:
                 Rn, evn = self._extend(state, nl, R, u, Rn, evn, stale)
             elif good and resolved and capped and rho > 0.75 and self.ray:
@@ -305,6 +308,14 @@ class Minimiser:
         if capped and rho > 0.75:
             return rad * (self.grow_exact if abs(rho - 1.0) <= 0.02 else self.grow)
         return rad
+
+    def _alternative(self, state, nl, R, H, F, ev, evn, good, lam, radius, stale):
+        """A step other than the trust-region trial, or None (always, here): (R', ev',
+        its max particle displacement), taken as an accepted capped step when returned.
+        The hook of benchmarks/bench_curvature.py, which measures line searches along
+        the lowest eigenvector of H where it is negative (Steihaug-type use of negative
+        curvature) against the shifted step alone and finds they do not pay."""
+        return None
 
     #: Newton steps before a FIRE descent takes over, and how often per relaxation
     fire_after, fire_rounds, fire_drop, fire_iter = 1000, 2, 1e-2, 10_000
