@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 
+from typing import NamedTuple
+
 import numpy as np
 import pytest
 from conftest import cured, random_state, rel, relaxed, response
@@ -294,6 +296,55 @@ def test_schedule_without_contact_network_does_not_flag_events():
     old = Schedule(zero_energy_flat=False)
     assert old.has_tangent(residue) and old.surprise(a, residue, 1e-4, 5)
     assert sch.surprise(a, dict(residue, zero_energy=False), 1e-4, 5)
+
+
+def test_stress_floor_judges_a_small_shear_stress_on_the_scale_of_p():
+    """A jammed state whose shear stress has unloaded far below its pressure
+    (|tau| = 1e-11, p = 1e-8): with stress_floor = 0 a change of 2 |tau| off the tangent
+    is an event and the start predictor's scale is the tiny |V tau dg|; with
+    stress_floor = 0.1 both are judged on the scale 0.1 p, where a drop of ~p still is an
+    event; in the stiffening regime (|tau| > 0.1 p) the two rules agree."""
+    old, new = Schedule(stress_floor=0.0), Schedule()  # the default floor: 0.1
+    a = dict(tau=-1e-11, G=1e-6, z_nr=4.0, pressure=1e-8)
+    dg = 1e-6
+    creep = dict(a, tau=a["tau"] + a["G"] * dg + 2e-11)
+    assert old.surprise(a, creep, dg, 5) and not new.surprise(a, creep, dg, 5)
+    drop = dict(a, tau=a["tau"] + a["G"] * dg - 0.5e-8)
+    assert new.surprise(a, drop, dg, 5)
+    assert new.stress_scale(a) == pytest.approx(1e-9) and old.stress_scale(a) == 1e-11
+    U0 = 1e-12
+    dU = a["tau"] * dg + 0.5 * a["G"] * dg * dg
+    start = U0 + dU + 1e-16  # 1e-16 above the tangent's energy: |dU| ~ 1e-17, 0.1 p dg = 1e-15
+    assert not old.predicted_ok(U0, start, a, dg, 1.0) and new.predicted_ok(U0, start, a, dg, 1.0)
+    rising = dict(tau=1e-6, G=1e-3, z_nr=4.1, pressure=2e-6)
+    b = dict(rising, tau=1.2e-6)
+    assert old.surprise(rising, b, 1e-4, 5) == new.surprise(rising, b, 1e-4, 5)
+    assert old.next_step(1e-3, rising, None, 1e-4, False) == new.next_step(
+        1e-3, rising, None, 1e-4, False)
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="stress_floor"):
+            Schedule(stress_floor=bad).check()
+
+
+def test_checkpoint_fingerprint_reads_the_stress_floor_only_where_set():
+    """A checkpoint's fingerprint holds the schedule's repr: stress_floor = 0 (the scans'
+    value where the spec has no stress_floor key) leaves it as it is without the field
+    (the NamedTuple's own repr of the other fields), any other value changes it."""
+    from jaxcomposite.protocols import _checkpoint as ck
+
+    class St(NamedTuple):
+        positions: np.ndarray = np.zeros((2, 2))
+        diameters: np.ndarray = np.ones(2)
+        cell: np.ndarray = np.eye(2)
+        springs: np.ndarray = np.zeros((0, 2), int)
+
+    sch = Schedule(strain_max=0.01, stress_floor=0.0)
+    fields = {k: v for k, v in sch._asdict().items() if k != "stress_floor"}
+    assert repr(sch) == "Schedule(" + ", ".join(f"{k}={v!r}" for k, v in fields.items()) + ")"
+    base = ck.fingerprint(St(), 1, sch, "auto")
+    assert base != ck.fingerprint(St(), 1, sch._replace(stress_floor=0.1), "auto")
+    assert "stress_floor=0.1" in repr(sch._replace(stress_floor=0.1))
+    assert base != ck.fingerprint(St(), -1, sch, "auto")
 
 
 def test_unjammed_curve_steps_grow(pack2d):

@@ -336,6 +336,14 @@ def test_host_curve_path_records_the_common_strains_on_every_curve(reference, tm
     np.testing.assert_allclose(grid, want, rtol=1e-15)
     assert host_schedule(s).common == tuple(grid) and host_schedule(s).stress_step == 0.2
     assert host_schedule(s).zero_energy_flat is False  # absent from the spec
+    assert host_schedule(s).stress_floor == 0.0  # absent: |tau| alone
+    for bad in (-0.1, 1.5, True, "0.1"):
+        with pytest.raises(ValueError, match="stress_floor"):
+            check_spec(dict(SPEC, curve="host", stress_floor=bad))
+    with pytest.raises(ValueError, match="stress_floor"):
+        check_spec(dict(SPEC, stress_floor=0.1))  # host curves only
+    assert host_schedule(check_spec(dict(SPEC, curve="host", stress_floor=0.1))
+                         ).stress_floor == 0.1
     path = str(tmp_path / "host.h5")
     _with_cache(reference, path)
     run_scan(spec, path, batched=False, attrs=dict(chain_seed=7, packing="s7m2", seed=99))

@@ -20,7 +20,8 @@ a contact network exists (z_nr > 0; not at a zero-energy state, whose contacts a
 relaxation's residue: :meth:`Schedule.network`) and tau, slope > 0, so in the stiffening
 regime every step raises tau by at most ~stress_step (10 points per half decade of stress
 at the default 0.1). After an event (:meth:`Schedule.surprise`: tau off its tangent
-prediction by more than stress_step |tau|, e.g. a stress drop; z_nr jumping by more than ``dz``; a relaxation
+prediction by more than stress_step |tau| (or stress_step stress_floor p where that is larger:
+:meth:`Schedule.stress_scale`), e.g. a stress drop; z_nr jumping by more than ``dz``; a relaxation
 that needed more than ``hard_steps`` Newton steps) the next step is at most
 ``event_factor`` times the last. Steps never go below ``dgamma_min``. The first point
 (strain 0) is the relaxed start; then strain_min, and on to strain_max. Strains in

@@ -122,7 +122,12 @@ def walk(strains, carrier, advance: Callable, measure: Callable, refine: Refine 
 
 
 class Schedule(NamedTuple):
-    """Stress-placed strain steps (see the module docstring); strains in absolute units."""
+    """Stress-placed strain steps (see the module docstring); strains in absolute units.
+
+    The rules are those of :func:`jaxcomposite.protocols.shear_curve_host` (its module
+    docstring); ``stress_floor``: changes of tau are judged against
+    max(|tau|, stress_floor p) (:meth:`stress_scale`; 0: |tau| alone).
+    """
 
     strain_min: float = 1e-5
     strain_max: float = 0.2
@@ -138,6 +143,15 @@ class Schedule(NamedTuple):
     max_halvings: int = 4
     common: tuple = ()
     zero_energy_flat: bool = True
+    stress_floor: float = 0.1
+
+    def __repr__(self) -> str:
+        # stress_floor at 0 is left out, so that the fingerprints of host-curve
+        # checkpoints (:mod:`jaxcomposite.protocols._checkpoint`, repr of the schedule)
+        # written without the field stay valid
+        fields = [(k, v) for k, v in self._asdict().items()
+                  if not (k == "stress_floor" and v == 0.0)]
+        return "Schedule(" + ", ".join(f"{k}={v!r}" for k, v in fields) + ")"
 
     def check(self) -> "Schedule":
         if not 0 < self.strain_min < self.strain_max:
@@ -150,6 +164,9 @@ class Schedule(NamedTuple):
             if int(getattr(self, k)) != getattr(self, k) or getattr(self, k) < 0:
                 raise ValueError(f"schedule.{k}: must be an integer >= 0, got "
                                  f"{getattr(self, k)}")
+        if not 0 <= self.stress_floor <= 1:
+            raise ValueError(f"schedule.stress_floor: must lie in [0, 1], got "
+                             f"{self.stress_floor}")
         if not 0 < self.event_factor <= 1:
             raise ValueError(f"schedule.event_factor: must lie in (0, 1], got "
                              f"{self.event_factor}")
@@ -187,13 +204,24 @@ class Schedule(NamedTuple):
         flat."""
         return bool(self.network(row) > 0 or row["G"] > 0)
 
+    def stress_scale(self, row: dict) -> float:
+        """The stress against which changes of tau at ``row`` are judged:
+        max(|tau|, stress_floor p). With stress_floor = 0, |tau| (scale-free through the
+        decades of the stiffening regime); with stress_floor > 0 a jammed state whose
+        shear stress has fallen far below its pressure (|tau| << p: a residual stress
+        unloading, creep towards unjamming) is judged on the scale of p, where otherwise
+        every rearrangement of ~|tau| would be an event and the steps would shrink
+        without end."""
+        return max(abs(row["tau"]), self.stress_floor * max(row.get("pressure", 0.0), 0.0))
+
     def surprise(self, a: dict, b: dict, dg: float, newton_steps: int) -> bool:
         """An event between points a and b (dg apart): tau off its tangent prediction
-        tau_a + G_a dg by more than stress_step |tau_a| (a stress drop, a contact change
-        the tangent did not see), z_nr jumping by more than dz, or more than hard_steps
-        Newton steps. Without a tangent at a (:meth:`has_tangent`) only the last two count."""
+        tau_a + G_a dg by more than stress_step times :meth:`stress_scale` (|tau_a|; a
+        stress drop, a contact change the tangent did not see), z_nr jumping by more than
+        dz, or more than hard_steps Newton steps. Without a tangent at a
+        (:meth:`has_tangent`) only the last two count."""
         off = self.has_tangent(a) and (abs(b["tau"] - (a["tau"] + a["G"] * dg))
-                                 > self.stress_step * abs(a["tau"]))
+                                       > self.stress_step * self.stress_scale(a))
         jump = abs(self.network(b) - self.network(a)) > self.dz
         return bool(off or jump or newton_steps > self.hard_steps)
 
@@ -226,11 +254,13 @@ class Schedule(NamedTuple):
                      volume: float) -> bool:
         """Whether the start of a step lies within ``predict_tol`` of the energy the tangent
         expects at the new minimum, U0 + V (tau dg + G dg^2 / 2): the excess over that, in
-        units of the expected change |V (tau dg + G dg^2 / 2)| (floored at the energy's
-        round-off 1e-12 U0 + 1e-300). Always true without a tangent at ``row``
+        units of the expected change |V (tau dg + G dg^2 / 2)| (floored at
+        V stress_floor p dg, as :meth:`stress_scale`, and at the energy's round-off
+        1e-12 U0 + 1e-300). Always true without a tangent at ``row``
         (:meth:`has_tangent`: nothing to predict)."""
         if not self.has_tangent(row):
             return True
         dU = volume * (row["tau"] * dg + 0.5 * row["G"] * dg * dg)
-        scale = max(abs(dU), 1e-12 * abs(U0), 1e-300)
+        floor = volume * self.stress_floor * max(row.get("pressure", 0.0), 0.0) * dg
+        scale = max(abs(dU), floor, 1e-12 * abs(U0), 1e-300)
         return (U_start - (U0 + dU)) <= self.predict_tol * scale

@@ -55,6 +55,11 @@ Schedule keys (optional, stored only when given, like the solver keys)::
                             shear_curve_host), so the residual contacts that come and go
                             before shear jamming at kappa_m = 0 are not events; false
                             when absent, the schedule of files written without the key
+    stress_floor = 0.1      curve = "host": changes of tau are judged against
+                            max(|tau|, stress_floor p) (Schedule.stress_scale), so a
+                            jammed state whose shear stress unloads far below its
+                            pressure does not count every rearrangement as an event;
+                            0 when absent (|tau| alone), in [0, 1]
 """
 
 from __future__ import annotations

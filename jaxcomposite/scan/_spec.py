@@ -26,7 +26,7 @@ SOLVER_KEYS = ("newton", "predict", "curve")
 #: optional schedule keys (defaults: Refine.g_rtol, Schedule.stress_step, no linear grid,
 #: no states saved by contact number, zero-energy contacts read as a network)
 SCHEDULE_KEYS = ("refine_g_rtol", "stress_step", "common_dgamma", "save_z",
-                 "zero_energy_flat")
+                 "zero_energy_flat", "stress_floor")
 #: the curve paths of the ``curve`` key
 CURVES = ("refine", "host")
 
@@ -48,7 +48,8 @@ _FLOATS = ("strain_min", "strain_max", "dgamma_max")
 
 def _check_host_keys(s: dict) -> None:
     """The optional keys of ``curve = "host"`` (stress_step, common_dgamma,
-    zero_energy_flat, save_z): types and ranges, and that the curve is the host one."""
+    zero_energy_flat, stress_floor, save_z): types and ranges, and that the curve is the
+    host one."""
     for k, lo, hi in (("stress_step", 0.0, 1.0), ("common_dgamma", 0.0, 0.05)):
         v = s.get(k)
         if k in s and (isinstance(v, bool) or not isinstance(v, (int, float))
@@ -56,6 +57,12 @@ def _check_host_keys(s: dict) -> None:
             raise ValueError(f"scan spec: {k} must be a number in ({lo:g}, {hi:g}], got {v!r}")
         if k in s and s.get("curve", "refine") != "host":
             raise ValueError(f"scan spec: {k} applies to curve = \"host\" only")
+    if "stress_floor" in s:
+        v = s["stress_floor"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= 1:
+            raise ValueError(f"scan spec: stress_floor must be a number in [0, 1], got {v!r}")
+        if s.get("curve", "refine") != "host":
+            raise ValueError("scan spec: stress_floor applies to curve = \"host\" only")
     if "zero_energy_flat" in s:
         if not isinstance(s["zero_energy_flat"], bool):
             raise ValueError(f"scan spec: zero_energy_flat must be true or false, got "
@@ -167,6 +174,8 @@ def host_schedule(s: dict):
         kw["stress_step"] = float(s["stress_step"])
     # absent: false, the schedule of the files written before the key existed
     kw["zero_energy_flat"] = bool(s.get("zero_energy_flat", False))
+    # absent: 0, the event test of the files written before the key existed
+    kw["stress_floor"] = float(s.get("stress_floor", 0.0))
     return Schedule(**kw).check()
 
 
