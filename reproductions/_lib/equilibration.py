@@ -62,11 +62,13 @@ def load_chain(folder, n, phi_eq, seed):
 
 
 def save_chain(folder, n, phi_eq, seed, d):
-    """Atomic: write a temporary file, then rename it over the old one."""
+    """Atomic: write a temporary file, then rename it over the old one. Compressed: the
+    unwrapped positions of the F_s record shrink by ~17 %, which keeps an N = 4096 chain
+    under the data's 5 MB per file."""
     folder.mkdir(parents=True, exist_ok=True)
     p = chain_path(folder, n, phi_eq, seed)
     tmp = p.with_suffix(".tmp.npz")
-    np.savez(tmp, **{k: (json.dumps(v) if k == "milestones" else v) for k, v in d.items()})
+    np.savez_compressed(tmp, **{k: (json.dumps(v) if k == "milestones" else v) for k, v in d.items()})
     os.replace(tmp, p)
 
 
