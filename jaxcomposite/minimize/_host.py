@@ -270,7 +270,11 @@ class Minimiser:
         # the next relaxation starts from at least 1e-9 <D>: a radius cut to the position
         # resolution here says nothing about the next strain step
         self.region = reg._replace(radius=max(reg.radius, 1e-9))
-        state = state._replace(positions=jnp.asarray(R))
+        return self._finish(state._replace(positions=jnp.asarray(R)), nl, ev, steps,
+                            fire_rounds)
+
+    def _finish(self, state, nl, ev, steps, fire_rounds):
+        """The end of :meth:`relax` at the state of ``ev``: converged, or handed over."""
         if ev["mf"] <= ev["tol"]:
             return state, nl, True, steps
         if fire_rounds < self.fire_rounds:
@@ -310,11 +314,9 @@ class Minimiser:
         return rad
 
     def _alternative(self, state, nl, R, H, F, ev, evn, good, lam, radius, stale):
-        """A step other than the trust-region trial, or None (always, here): (R', ev',
-        its max particle displacement), taken as an accepted capped step when returned.
-        The hook of benchmarks/bench_curvature.py, which measures line searches along
-        the lowest eigenvector of H where it is negative (Steihaug-type use of negative
-        curvature) against the shifted step alone and finds they do not pay."""
+        """Another step than the trial, or None (here always): (R', ev', its largest
+        displacement), taken as an accepted capped step. The hook of
+        benchmarks/bench_curvature.py (eigenvector line searches: they do not pay)."""
         return None
 
     #: Newton steps before a FIRE descent takes over, and how often per relaxation
