@@ -48,6 +48,16 @@ def env_for(path):
     return e
 
 
+def run_worker(code, tree, dst):
+    """Run the Python source ``code`` in its own process on checkout ``tree`` (one thread,
+    :func:`env_for`), from the folder of ``dst`` (``python -c`` puts the cwd first on
+    sys.path, so away from any checkout), and return the JSON it wrote to ``dst``."""
+    subprocess.run([sys.executable, "-c", code], env=env_for(tree), check=True,
+                   cwd=os.path.dirname(dst), stdout=subprocess.DEVNULL)
+    with open(dst) as f:
+        return json.load(f)
+
+
 def run_one(code, src, h5, key, out, strain_max):
     t0 = time.time()
     load = os.getloadavg()[0]

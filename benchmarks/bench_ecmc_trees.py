@@ -20,7 +20,6 @@ import argparse
 import json
 import os
 import shutil
-import subprocess
 import sys
 import time
 
@@ -29,7 +28,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
-from bench_curve import env_for  # noqa: E402
+from bench_curve import run_worker  # noqa: E402
 
 WORKER = r"""
 import json, math, os, time
@@ -56,10 +55,7 @@ def run_tree(path, seed, sweeps, dst):
     npz = os.path.join(os.path.dirname(dst), f"ecmc_start_s{seed}.npz")
     code = WORKER.format(tree=os.path.realpath(path), npz=npz, seed=seed, sweeps=sweeps,
                          dst=dst)
-    subprocess.run([sys.executable, "-c", code], env=env_for(path), check=True,
-                   cwd=os.path.dirname(dst), stdout=subprocess.DEVNULL)
-    with open(dst) as f:
-        return json.load(f)
+    return run_worker(code, path, dst)
 
 
 def main(argv=None):

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 
@@ -26,7 +25,7 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-from bench_curve import KEY, env_for, result_file  # noqa: E402
+from bench_curve import KEY, result_file, run_worker  # noqa: E402
 
 WORKER = r"""
 import json, os, sys, time
@@ -48,12 +47,7 @@ json.dump(out, open({dst!r}, "w"))
 def run_tree(path, h5, key, gmax, dst):
     code = WORKER.format(here=HERE, h5=h5, key=key, gmax=gmax, dst=dst,
                          tree=os.path.realpath(path))
-    # cwd away from any checkout: ``python -c`` puts the cwd first on sys.path
-    subprocess.run([sys.executable, "-c", code],
-                   env=env_for(path), check=True, cwd=os.path.dirname(dst),
-                   stdout=subprocess.DEVNULL)
-    with open(dst) as f:
-        return json.load(f)
+    return run_worker(code, path, dst)
 
 
 def main(argv=None):

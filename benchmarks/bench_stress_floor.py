@@ -25,14 +25,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, HERE)
-from bench_curve import env_for  # noqa: E402
+from bench_curve import run_worker  # noqa: E402
 
 WORKER = r"""
 import json, os, sys, time, tomllib
@@ -84,10 +83,7 @@ def run_packing(tag, gmax, floor, dst):
         h5=os.path.join(ROOT, "data", "power", "n1024", f"{tag}.h5"),
         liquid=os.path.join(ROOT, "data", "liquids_ecmc", f"n1024_phieq0.86_{tag}.npz"),
         key=KEY.format(seed=seed), seed=seed, gmax=gmax, floor=floor, dst=dst)
-    subprocess.run([sys.executable, "-c", code], env=env_for(ROOT), check=True,
-                   cwd=os.path.dirname(dst), stdout=subprocess.DEVNULL)
-    with open(dst) as f:
-        return json.load(f)
+    return run_worker(code, ROOT, dst)
 
 
 def tau_difference(a, b):
