@@ -45,7 +45,7 @@ from .memory import measure_sample
 
 SET = dict(name=None, title=None, n=None, seeds=None, results=None, packings="milestones",
            n_tau=2.0, spacing=1.0, spacing_tau="milestone", final_after=0.0, only=[], scan={},
-           order="seed", phi_j=False)
+           order="seed", phi_j=False, packing_scan={})
 TOP = dict(phi_eq=None, phi=None, chains="chains", liquids="liquids", scan=None, set=None)
 
 
@@ -101,8 +101,11 @@ def _kept_liquid(path):
     return d
 
 
-def _spec(cfg, s, seed, info):
-    return dict(dict(cfg["scan"], **s["scan"]), dim=2, n=s["n"], samples=1, seed=seed,
+def _spec(cfg, s, seed, info, tag=None):
+    """The scan spec of one packing: the config's [scan], the set's, and the set's
+    ``packing_scan[tag]`` (scan keys for that packing alone, e.g. a hard case)."""
+    scan_keys = {**cfg["scan"], **s["scan"], **s.get("packing_scan", {}).get(tag, {})}
+    return dict(scan_keys, dim=2, n=s["n"], samples=1, seed=seed,
                 phi_eq=[cfg["phi_eq"]], phi=[cfg["phi"]],
                 hs_sweeps=int(info["production_sweeps"]))
 
@@ -123,7 +126,7 @@ def _shear(cfg, s, where, tag, rec, info):
         lq.parent.mkdir(parents=True, exist_ok=True)
         np.savez(lq, **{k: (json.dumps(v) if k == "milestones" else v) for k, v in rec.items()})
     info_path.write_text(json.dumps(info, indent=1) + "\n")
-    spec = _spec(cfg, s, info["seed"], info)
+    spec = _spec(cfg, s, info["seed"], info, tag)
     unit = next(scan.units(scan.check_spec(spec)))
     liquid = (positions(rec), np.asarray(rec["D"]), np.eye(2) * float(rec["L"]))
     scan.cached_packing(str(path) + ".cache", unit.prep_key, unit.prep, progress=True,
