@@ -68,3 +68,28 @@ def test_kept_points_match_the_rule_on_committed_curves():
                                 & (np.abs(c["tau"]) > 0)) if ok} for c in cs]
     e = analysis.schedule_mean([{k: c[k] for k in power.KEYS} for c in cs])
     assert sorted(e.strain.tolist()) == sorted(good[0] & good[1])
+
+
+def test_packing_scan_keys_reach_only_their_packing():
+    """A state-point set's ``packing_scan`` adds scan keys to one packing's spec (the power
+    runs' hard case s110m3.2: stress_floor), leaving every other packing's spec, and so
+    the spec hash of its committed result file, as it was."""
+    import tomllib
+
+    import h5py
+    from _lib import state_point as sp
+
+    from jaxcomposite import scan
+
+    cfg = tomllib.loads((ROOT / "power_runs" / "config.toml").read_text())
+    s = dict(sp.SET, **cfg["set"][0])
+    res = ROOT.parent / "data" / "power" / "n1024"
+    info = json.loads((res / "s111m2.json").read_text())
+    hard = sp._spec(cfg, s, 110, info, "s110m3.2")
+    other = sp._spec(cfg, s, 111, info, "s111m2")
+    assert hard["stress_floor"] == 0.1 and "stress_floor" not in other
+    assert scan.host_schedule(scan.check_spec(hard)).stress_floor == 0.1
+    assert scan.host_schedule(scan.check_spec(other)).stress_floor == 0.0
+    assert other == sp._spec(cfg, dict(s, packing_scan={}), 111, info, "s111m2")
+    with h5py.File(res / "s111m2.h5", "r") as f:
+        assert f.attrs["spec_hash"] == io.spec_hash(scan.check_spec(other))
