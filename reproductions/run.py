@@ -28,8 +28,8 @@ sys.path.insert(0, str(HERE))
 
 from _lib import common  # noqa: E402
 from _lib import (beta, equilibration, finite_size, granular_branch,  # noqa: E402
-                  isotropic, memory, power, pure_shear, snapshots, state_point,
-                  stiffening)
+                  isotropic, memory, phieq, power, pure_shear, snapshots,
+                  state_point, stiffening)
 
 EXPERIMENTS = {
     "beta": beta.run,
@@ -38,6 +38,7 @@ EXPERIMENTS = {
     "granular_branch": granular_branch.run,
     "isotropic": isotropic.run,
     "memory": memory.run,
+    "phieq": phieq.run,
     "power": power.run,
     "pure_shear": pure_shear.run,
     "snapshots": snapshots.run,

@@ -227,3 +227,27 @@ def test_jamming_check_flags_a_packing_whose_phi_j_contradicts_its_start(tmp_pat
     assert odd == [tmp_path / "s3m2.h5"]
     md = sp._jamming_md(files, 0.885)
     assert "measured for 3 of 4" in md and "s3m2.h5" in md
+
+
+def test_phieq_series_statistics_recover_a_synthetic_crossing():
+    """The phi_eq series' summary: per-phi_eq means and bootstrap SEs over chains, and
+    phi_eq,c where the mean phi_J crosses phi_sj, linear between the bracketing points
+    (here phi_J = 0.870 + 0.2 (phi_eq - 0.80): the crossing at 0.85); NaN without a
+    bracketing pair."""
+    from _lib import phieq
+
+    rng = np.random.default_rng(3)
+    rows = []
+    for p in (0.80, 0.82, 0.84, 0.86, 0.88):
+        for s in range(12):
+            pj = 0.870 + 0.2 * (p - 0.80) + 1e-4 * rng.standard_normal()
+            g = max(0.0, 0.5 * (pj - 0.880))
+            rows.append(dict(phi_eq=p, seed=s, tau_alpha=1e3, phi_J=pj, gamma_sj=g))
+    table, crit = phieq.summarise(rows, 0.880, 400)
+    assert [t["chains"] for t in table] == [12] * 5
+    assert abs(crit["value"] - 0.85) < 2e-3 and 0 < crit["se"] < 2e-3
+    assert crit["ci95"][0] < 0.85 < crit["ci95"][1] and crit["n_finite"] == 400
+    assert table[0]["jammed"] == "1.00" and table[-1]["jammed"] == "0.00"
+    assert abs(table[2]["phi_J_se"] - 1e-4 / np.sqrt(12)) < 2e-5
+    assert np.isnan(phieq.crossing([0.8, 0.82], [0.87, 0.875], 0.880))
+    assert phieq.crossing([0.8, 0.82], [0.87, 0.89], 0.880) == pytest.approx(0.81)
