@@ -251,3 +251,21 @@ def test_phieq_series_statistics_recover_a_synthetic_crossing():
     assert abs(table[2]["phi_J_se"] - 1e-4 / np.sqrt(12)) < 2e-5
     assert np.isnan(phieq.crossing([0.8, 0.82], [0.87, 0.875], 0.880))
     assert phieq.crossing([0.8, 0.82], [0.87, 0.89], 0.880) == pytest.approx(0.81)
+
+
+def test_state_point_set_reads_its_own_phi_eq(monkeypatch):
+    """A [[set]] with its own phi_eq / phi runs on those (its chains and liquids are the
+    ones of that phi_eq); a set without them on the config's."""
+    from types import SimpleNamespace
+
+    from _lib import state_point as sp
+
+    seen = []
+    monkeypatch.setattr(sp, "run_set", lambda cfg, s, where: seen.append(
+        (s["name"], cfg["phi_eq"], cfg["phi"])))
+    monkeypatch.setattr(sp, "finished_files", lambda where, s: [])
+    cfg = dict(phi_eq=0.86, phi=0.885, scan={}, set=[
+        dict(name="a", title="a", n=64, seeds=[1], results="x"),
+        dict(name="b", title="b", n=64, seeds=[2], results="y", phi_eq=0.82, phi=0.88)])
+    sp.run(cfg, SimpleNamespace(summarise_only=False))
+    assert seen == [("a", 0.86, 0.885), ("b", 0.82, 0.88)]

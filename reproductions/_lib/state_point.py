@@ -26,6 +26,9 @@ there, given to the runs sheared after it and added to the runs already in its r
 (:meth:`jaxcomposite.io.ResultStore.annotate`; a value a run holds is kept). Then the summary of
 :func:`stiffening.summarise` over the set's finished result files (an unfinished file is
 left out, with a message).
+
+A set may name its own ``phi_eq`` and ``phi`` (0: the config's), so that one config
+holds a series (its chains are those of that phi_eq).
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ from .memory import measure_sample
 
 SET = dict(name=None, title=None, n=None, seeds=None, results=None, packings="milestones",
            n_tau=2.0, spacing=1.0, spacing_tau="milestone", final_after=0.0, only=[], scan={},
-           order="seed", phi_j=False, packing_scan={})
+           order="seed", phi_j=False, packing_scan={}, phi_eq=0.0, phi=0.0)
 TOP = dict(phi_eq=None, phi=None, chains="chains", liquids="liquids", scan=None, set=None)
 
 
@@ -282,8 +285,10 @@ def run(cfg, where):
         if s["packings"] not in ("chain_end", "milestones"):
             raise SystemExit(f"config.toml [[set]] {s['name']}: packings must be 'chain_end' "
                              f"or 'milestones', got {s['packings']!r}")
+        # a set may name its own phi_eq and phi (0: the config's), e.g. a phi_eq series
+        cfg_s = dict(cfg, **{k: s[k] for k in ("phi_eq", "phi") if s[k]})
         if not where.summarise_only:
-            run_set(cfg, s, where)
+            run_set(cfg_s, s, where)
         files = finished_files(where, s)
         if not files:
             log(f"{s['name']}: no finished result files")
@@ -294,7 +299,7 @@ def run(cfg, where):
         figs += f_s
         md += [f"### {s['title']}", "", stiffening.table(rows), "",
                f"Packings ({len(files)}; result file, the liquid it came from):", "",
-               _liquids_md(files), "", _jamming_md(files, float(cfg["phi"])), "",
+               _liquids_md(files), "", _jamming_md(files, float(cfg_s["phi"])), "",
                " ".join(f"![{s['name']}: {Path(f).name}]({Path(f).relative_to(where.out)})"
                         for f in f_s), ""]
         payload["sets"][s["name"]] = dict(files=[rel(p) for p in paths],
