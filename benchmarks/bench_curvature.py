@@ -15,7 +15,10 @@ the trust-region trial. Variants, side by side in one process on one thread:
 
 * ``shifted``: the package's minimiser as it is;
 * ``curvature``: the line search after every step that needed a shift;
-* ``curvature-rejected``: only after a rejected trial (where the model failed).
+* ``curvature-rejected``: only after a rejected trial (where the model failed);
+* ``fire-100``: no line search, but a relaxation's descent handed to FIRE after 100
+  Newton steps instead of 1000 (``Minimiser.fire_after``): FIRE where the trust region
+  walks long descents.
 
 Each continues the kappa_m = 0, R curve of a committed power packing from its state
 saved at Gamma = 0.0096 (the last saved state, inside the stiffening regime) for
@@ -54,7 +57,7 @@ from jaxcomposite.minimize import _host  # noqa: E402
 from jaxcomposite.protocols import _curve, shear_curve_host  # noqa: E402
 from jaxcomposite.scan import check_spec, host_schedule  # noqa: E402
 
-VARIANTS = ("shifted", "curvature", "curvature-rejected")
+VARIANTS = ("shifted", "curvature", "curvature-rejected", "fire-100")
 RUN = "runs/phieq0.86_phi0.885_eps0_gprep0_train0x0_post0/s{seed}/k0/R/states"
 
 
@@ -108,7 +111,9 @@ def start_state(tag):
 
 def run_variant(variant, state, schedule, strain):
     cls = _host.Minimiser
-    if variant != "shifted":
+    if variant == "fire-100":
+        cls = type("M", (_host.Minimiser,), dict(fire_after=100))
+    elif variant != "shifted":
         cls = type("M", (CurvatureMinimiser,), dict(when=variant.split("-")[-1]
                                                     if "-" in variant else "shifted"))
     _curve.Minimiser = cls
@@ -170,7 +175,7 @@ def write(rows, a):
         json.dump(dict(strain=a.strain, rows=rows), f, indent=1)
     lines = [
         "# Negative curvature in the host Newton: the shifted step alone vs eigenvector "
-        "line searches", "",
+        "line searches (and FIRE sooner)", "",
         f"Command: `python benchmarks/bench_curvature.py --tags {' '.join(a.tags)} "
         f"--strain {a.strain}`. Each row continues the kappa_m = 0, R curve of a committed "
         "N = 1024 power packing from its state at Gamma = 0.0096 (just above shear "
