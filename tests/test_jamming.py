@@ -101,3 +101,48 @@ def test_shear_jamming_refuses_springs(cured2d, pack2d):
         jm.shear_jamming_strain(pack2d, direction=0)
     with pytest.raises(ValueError, match="dgamma"):
         jm.shear_jamming_strain(pack2d, dgamma=2.0)
+
+
+HOST = jm.pr.Context(minimiser="host")
+
+
+def test_jamming_density_host_matches_device(loose, phiJ):
+    """The host minimiser (trust-region Newton) finds the same phi_J as FIRE + Newton on the
+    device: both brackets of width 2e-3 / 2^8 overlap or touch (the two relax to nearby
+    minima, so phi_J may differ by the resolution), and every relaxation converged."""
+    jp = jm.jamming_density(loose, HOST, dphi=2e-3, n_bisect=8)
+    assert jp.unconverged == 0 and phiJ.unconverged == 0
+    assert abs(jp.value - phiJ.value) <= 2 * (2e-3 / 2**8) + 1e-12
+    r = response(jp.jammed_state, with_G=False)
+    assert float(r.pressure) > P_TOL and float(r.z_nr) >= z_iso(jp.jammed_state, r) - 1e-9
+    assert len(jp.history["converged"]) == len(jp.history["phi"])
+
+
+def test_host_step_reports_like_device(unjammed):
+    """A host step's RelaxInfo: converged by the package's criterion, its force figures
+    equal to an independent evaluation at the returned state, result code successful."""
+    from jaxcomposite.minimize import RESULTS
+    from jaxcomposite.mechanics import simple_shear
+
+    s, nl, info = jm.pr.apply(unjammed, None, simple_shear(0.01, 2), HOST)
+    r = response(s, with_G=False)
+    assert bool(info.converged) and int(info.result) == int(RESULTS.successful)
+    assert float(info.mean_force) <= float(info.tolerance)
+    assert float(info.mean_force) == pytest.approx(float(r.mean_force), rel=1e-6, abs=1e-300)
+    assert float(info.max_force) == pytest.approx(float(r.max_force), rel=1e-6, abs=1e-300)
+    assert abs(float(s.cell[0, 1] / s.cell[1, 1]) - 0.01) < 1e-12
+
+
+def test_minimiser_choice_is_checked(unjammed):
+    with pytest.raises(ValueError, match="minimiser"):
+        jm.pr.apply(unjammed, None, np.eye(2), jm.pr.Context(minimiser="gpu"))
+
+
+def test_unconverged_relaxations_are_counted(loose):
+    """A FIRE cap far too small to converge: the march still classifies states, and the
+    count of unconverged relaxations says so instead of hiding it."""
+    from jaxcomposite.minimize import RelaxParams
+
+    ctx = jm.pr.Context(params=RelaxParams(max_iter=5, newton=False))
+    jp = jm.jamming_density(loose, ctx, dphi=2e-3, n_bisect=2)
+    assert jp.unconverged > 0

@@ -253,6 +253,48 @@ def test_phieq_series_statistics_recover_a_synthetic_crossing():
     assert phieq.crossing([0.8, 0.82], [0.87, 0.89], 0.880) == pytest.approx(0.81)
 
 
+def test_phieq_measures_the_kept_configuration_once_per_minimiser(tmp_path, monkeypatch):
+    """The phi_eq series measures the configuration a chain kept at its milestone (not the
+    chain's current one), stores the result in the milestone record with the minimiser
+    that produced it, re-measures a record of another minimiser, and skips one of its own."""
+    from types import SimpleNamespace
+
+    from _lib import equilibration as eq
+    from _lib import phieq
+
+    calls = []
+
+    def fake(pos, dia, cell, phi_sj, phi_test, dphi, dgamma, n_bisect, minimiser):
+        calls.append((pos.copy(), minimiser))
+        return dict(phi_J=0.86 + pos[0, 0] * 1e-6, gamma_SJ_R=0.0, gamma_SJ_L=0.0,
+                    minimiser=minimiser, unconverged=0)
+
+    monkeypatch.setattr(phieq, "measure_sample", fake)
+    n, L = 4, 10.0
+    kept = np.array([[0.1, 0.2], [0.3, 0.4], [0.5, 0.6], [0.7, 0.8]])
+    d = dict(D=np.ones(n), L=np.float64(L), s=np.full((n, 2), 0.9), lab=np.arange(n),
+             U=np.random.default_rng(0).normal(size=(5, n, 2)),
+             sweeps=np.float64(5.0), **{"state@2_s": kept, "state@2_lab": np.array([1, 0, 2, 3])},
+             milestones={"2": dict(phi_J=0.859, gamma_SJ_R=0.0, gamma_SJ_L=0.0,
+                                   sweeps=4.0, tau_alpha=2.0)})  # measured on the device
+    eq.save_chain(tmp_path, n, 0.8, 7, d)
+    cfg = dict(phieq.TOP, milestone=2.0, minimiser="host")
+    where = SimpleNamespace(out=tmp_path / "out")
+    rec = phieq.measure(cfg, where, tmp_path, n, 0.8, 7)
+    assert len(calls) == 1 and calls[0][1] == "host"
+    # positions of the kept configuration, by label: particle lab[k] sits at kept[k] * L
+    assert np.allclose(calls[0][0][1], kept[0] * L) and np.allclose(calls[0][0][0], kept[1] * L)
+    r = eq.load_chain(tmp_path, n, 0.8, 7)["milestones"]["2"]
+    assert r["minimiser"] == "host" and r["phi_J"] == pytest.approx(0.86 + 3e-6)  # pos[0] = kept[1] L
+    assert r["sweeps"] == 4.0 and rec["milestones"]["2"]["phi_J"] == r["phi_J"]
+    phieq.measure(cfg, where, tmp_path, n, 0.8, 7)  # its own minimiser's: not again
+    assert len(calls) == 1
+    rows = phieq.sample_rows(cfg, dict(phi_eq=0.8), {7: eq.load_chain(tmp_path, n, 0.8, 7)})
+    assert [x["seed"] for x in rows] == [7]
+    assert phieq.sample_rows(dict(cfg, minimiser="device"), dict(phi_eq=0.8),
+                             {7: eq.load_chain(tmp_path, n, 0.8, 7)}) == []
+
+
 def test_state_point_set_reads_its_own_phi_eq(monkeypatch):
     """A [[set]] with its own phi_eq / phi runs on those (its chains and liquids are the
     ones of that phi_eq); a set without them on the config's."""

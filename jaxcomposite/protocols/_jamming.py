@@ -32,13 +32,16 @@ class JammingPoint(NamedTuple):
       value: phi_J (compression) or Gamma_SJ (shear jamming, signed by the direction).
       bracket: (last unjammed, first jammed) values of the path parameter.
       jammed_state: the first jammed :class:`~jaxcomposite.State` found (None if never).
-      history: the coarse path, dict of lists ``value, pressure, z_nr``.
+      history: the coarse path, dict of lists ``value, pressure, z_nr, converged``.
+      unconverged: how many relaxations of the march and the bisection ended unconverged
+        (their states were still classified; a nonzero count says the point is uncertain).
     """
 
     value: float  # phi_J or Gamma_SJ (signed by the shear direction)
     bracket: tuple  # (last unjammed, first jammed)
     jammed_state: State | None  # the first jammed state found (None if never)
-    history: dict  # coarse path: value, pressure, z_nr
+    history: dict  # coarse path: value, pressure, z_nr, converged
+    unconverged: int = 0  # relaxations (march and bisection) that missed the criterion
 
 
 def _jammed(state, nl, ctx, p_tol):
@@ -61,9 +64,10 @@ def _march(state, nl, x, dx, x_max, advance, jammed, hist, key, label):
     jammed state or None if x_max was reached unjammed).
     """
     while x < x_max:
-        new, nl2, _ = advance(state, nl, x)
+        new, nl2, info = advance(state, nl, x)
         jam, r = jammed(new, nl2)
         hist[key].append(label(x))
+        hist["converged"].append(bool(info.converged))
         hist["pressure"].append(float(r.pressure))
         hist["z_nr"].append(float(r.z_nr))
         if jam:
@@ -76,17 +80,20 @@ def _bisect(lo, hi, jammed_state, trial, jammed, n_bisect):
     """Halve the bracket [lo (unjammed), hi (jammed)] ``n_bisect`` times.
 
     ``trial(mid)`` deforms the last unjammed state to the control value ``mid`` (the
-    coordinates of lo/hi are the caller's). Returns (lo, hi, first jammed state seen at hi).
+    coordinates of lo/hi are the caller's). Returns (lo, hi, first jammed state seen at hi,
+    number of unconverged trials).
     """
+    bad = 0
     for _ in range(n_bisect):
         mid = 0.5 * (lo + hi)
-        state, nl, _ = trial(mid)
+        state, nl, info = trial(mid)
+        bad += not bool(info.converged)
         jam, _ = jammed(state, nl)
         if jam:
             hi, jammed_state = mid, state
         else:
             lo = mid
-    return lo, hi, jammed_state
+    return lo, hi, jammed_state, bad
 
 
 def shear_jamming_strain(state: State, direction: int = 1, ctx: pr.Context = pr.Context(),
@@ -105,14 +112,15 @@ def shear_jamming_strain(state: State, direction: int = 1, ctx: pr.Context = pr.
         raise ValueError(f"dgamma: must lie in (0, gamma_max), got {dgamma}")
     d = state.positions.shape[-1]
     nl = pr.init_pairs(state, ctx)
-    state, nl, _ = pr.apply(state, nl, jnp.eye(d), ctx)
-    hist = {"strain": [], "pressure": [], "z_nr": []}
+    state, nl, info = pr.apply(state, nl, jnp.eye(d), ctx)
+    hist = {"strain": [], "pressure": [], "z_nr": [], "converged": []}
+    bad0 = int(not bool(info.converged))
 
     def jammed(s, nl_):
         return _jammed(s, nl_, ctx, p_tol)
 
     if jammed(state, nl)[0]:
-        return JammingPoint(0.0, (0.0, 0.0), state, hist)
+        return JammingPoint(0.0, (0.0, 0.0), state, hist, bad0 + _missed(hist))
 
     def shear_by(s, nl_, g):
         return pr.apply(s, nl_, simple_shear(direction * g, d), ctx)
@@ -121,12 +129,13 @@ def shear_jamming_strain(state: State, direction: int = 1, ctx: pr.Context = pr.
                                lambda s, nl_, _: shear_by(s, nl_, dgamma), jammed, hist,
                                "strain", lambda g_: direction * (g_ + dgamma))
     if new is None:
-        return JammingPoint(float("nan"), (g, float("nan")), None, _arr(hist))
+        return JammingPoint(float("nan"), (g, float("nan")), None, _arr(hist),
+                            bad0 + _missed(hist))
     # bracket in offsets from the last unjammed state
-    lo, hi, jammed_state = _bisect(0.0, dgamma, new, lambda m: shear_by(state, nl, m), jammed,
-                                   n_bisect)
+    lo, hi, jammed_state, bad = _bisect(0.0, dgamma, new, lambda m: shear_by(state, nl, m),
+                                        jammed, n_bisect)
     return JammingPoint(direction * (g + 0.5 * (lo + hi)), (g + lo, g + hi), jammed_state,
-                        _arr(hist))
+                        _arr(hist), bad0 + bad + _missed(hist))
 
 
 def jamming_density(state: State, ctx: pr.Context = pr.Context(), dphi: float = 2e-3,
@@ -137,15 +146,16 @@ def jamming_density(state: State, ctx: pr.Context = pr.Context(), dphi: float = 
     if not 0 < dphi < 0.05:
         raise ValueError(f"dphi: must lie in (0, 0.05), got {dphi}")
     nl = pr.init_pairs(state, ctx)
-    state, nl, _ = pr.apply(state, nl, jnp.eye(d), ctx)
+    state, nl, info = pr.apply(state, nl, jnp.eye(d), ctx)
     phi = float(packing_fraction(state.diameters, state.cell))
-    hist = {"phi": [], "pressure": [], "z_nr": []}
+    hist = {"phi": [], "pressure": [], "z_nr": [], "converged": []}
+    bad0 = int(not bool(info.converged))
 
     def jammed(s, nl_):
         return _jammed(s, nl_, ctx, p_tol)
 
     if jammed(state, nl)[0]:
-        return JammingPoint(phi, (phi, phi), state, hist)
+        return JammingPoint(phi, (phi, phi), state, hist, bad0 + _missed(hist))
 
     def to(s, nl_, target):
         cur = float(packing_fraction(s.diameters, s.cell))
@@ -155,10 +165,16 @@ def jamming_density(state: State, ctx: pr.Context = pr.Context(), dphi: float = 
                                  lambda s, nl_, x: to(s, nl_, x + dphi), jammed, hist,
                                  "phi", lambda x: x + dphi)
     if new is None:
-        return JammingPoint(float("nan"), (phi, float("nan")), None, _arr(hist))
-    lo, hi, jammed_state = _bisect(phi, phi + dphi, new, lambda m: to(state, nl, m), jammed,
-                                   n_bisect)
-    return JammingPoint(0.5 * (lo + hi), (lo, hi), jammed_state, _arr(hist))
+        return JammingPoint(float("nan"), (phi, float("nan")), None, _arr(hist),
+                            bad0 + _missed(hist))
+    lo, hi, jammed_state, bad = _bisect(phi, phi + dphi, new, lambda m: to(state, nl, m),
+                                        jammed, n_bisect)
+    return JammingPoint(0.5 * (lo + hi), (lo, hi), jammed_state, _arr(hist),
+                        bad0 + bad + _missed(hist))
+
+
+def _missed(h):
+    return int(len(h["converged"]) - sum(h["converged"]))
 
 
 def _arr(h):

@@ -34,6 +34,7 @@ import numpy as np
 from ..mechanics import _neighbors as nb
 from ..mechanics._state import State
 from ..mechanics._cell import deform, packing_fraction, pure_shear as pure_shear_F, simple_shear
+from ._hoststep import host_step
 from ._predict import predicted_deform
 from ..minimize._relax import RelaxParams, relax_core
 from ..mechanics._response import response
@@ -53,6 +54,7 @@ class Context(NamedTuple):
     dense_max: int = 128
     skin: float = 0.3
     predict: bool = True  # start each step from the tangent prediction (jaxcomposite.protocols)
+    minimiser: str = "device"  # "host": trust-region Newton on the host (protocols._hoststep)
 
 
 def _step(state: State, nl, F, p: RelaxParams, predict: bool = False, method: str = "auto",
@@ -83,8 +85,15 @@ def init_pairs(state: State, ctx: Context):
 
 
 def apply(state: State, nl, F, ctx: Context):
-    """One quasi-static step: affine F then relax; regrows an overflowing list."""
+    """One quasi-static step: affine F then relax; regrows an overflowing list.
+
+    ``ctx.minimiser``: ``"device"`` (jitted FIRE + damped Newton, :func:`step`) or
+    ``"host"`` (:func:`jaxcomposite.protocols._hoststep.host_step`)."""
     predict = ctx.predict
+    if ctx.minimiser == "host":
+        return host_step(state, nl, F, ctx.params, predict, ctx.method)
+    if ctx.minimiser != "device":
+        raise ValueError(f"minimiser: must be 'device' or 'host', got {ctx.minimiser!r}")
     for _ in range(8):
         new, nl2, info = step(state, nl, F, ctx.params, predict, ctx.method)
         if nl2 is None or not bool(info.overflow):

@@ -155,7 +155,7 @@ def advance(a, folder, n, seeds, deadline):
             for m in a.milestones:  # measure milestones reached (also after a resume)
                 if np.isfinite(tau) and prod >= m * tau and _key(m) not in d["milestones"]:
                     log(f"N={n} seed={s}: milestone {m} tau_alpha (prod {prod:.3g}, "
-                          f"tau {tau:.3g}): measuring")
+                          f"tau {tau:.3g}): " + ("measuring" if a.phi_j else "configuration kept"))
                     cell = np.eye(2) * float(d["L"])
                     r = measure_sample(positions(d), d["D"], cell,
                                        a.phi_sj if a.gamma_sj else None, a.phi_test,

@@ -38,24 +38,34 @@ def key(r):
             float(r.get("phi_sj", 0.0)), r.get("equil_sweeps"))
 
 
-def measure_sample(pos, dia, cell, phi_sj, phi_test, dphi=2e-3, dgamma=2e-3, n_bisect=6):
+def measure_sample(pos, dia, cell, phi_sj, phi_test, dphi=2e-3, dgamma=2e-3, n_bisect=6,
+                   minimiser="device"):
+    """phi_J (compression, bisected) and, compressed to phi_sj, Gamma_SJ in both directions;
+    ``minimiser``: the protocols' relaxation (:class:`jaxcomposite.protocols.Context`).
+    ``unconverged`` counts the relaxations that missed the package's criterion."""
     s = make_state(pos, dia, cell)
+    ctx = protocols.Context(minimiser=minimiser)
     t0 = time.perf_counter()
-    jp = protocols.jamming_density(s, dphi=dphi, n_bisect=n_bisect)
+    jp = protocols.jamming_density(s, ctx, dphi=dphi, n_bisect=n_bisect)
     out = dict(phi_J=float(jp.value), phi_J_bracket=[float(x) for x in jp.bracket],
-               unjammed_at_test=bool(jp.value > phi_test), t_phiJ=time.perf_counter() - t0)
+               unjammed_at_test=bool(jp.value > phi_test), t_phiJ=time.perf_counter() - t0,
+               minimiser=minimiser)
+    bad = jp.unconverged
     gs = {}
     if phi_sj is None:  # not asked for
         gs = {"R": float("nan"), "L": float("nan")}
     elif np.isfinite(jp.value) and jp.value > phi_sj:
-        s2, _, h = protocols.compress(s, phi_sj)
+        s2, _, h = protocols.compress(s, phi_sj, ctx)
+        bad += int(np.sum(~h["converged"]))
         for direction, name in ((1, "R"), (-1, "L")):
-            g = protocols.shear_jamming_strain(s2, direction, dgamma=dgamma, gamma_max=0.5,
-                                             n_bisect=n_bisect)
+            g = protocols.shear_jamming_strain(s2, direction, ctx, dgamma=dgamma,
+                                               gamma_max=0.5, n_bisect=n_bisect)
             gs[name] = abs(float(g.value))
+            bad += g.unconverged
     else:
         gs = {"R": 0.0, "L": 0.0}
-    out.update(gamma_SJ_R=gs["R"], gamma_SJ_L=gs["L"], t_total=time.perf_counter() - t0)
+    out.update(gamma_SJ_R=gs["R"], gamma_SJ_L=gs["L"], t_total=time.perf_counter() - t0,
+               unconverged=int(bad))
     return out
 
 

@@ -6,11 +6,15 @@ unjammed at rest.
 For each phi_eq of ``[[series]]`` the chains ``seeds`` (event chains + swaps, resumable:
 :func:`equilibration.advance`, files ``<chains>/n<N>_phi<phi_eq>_s<seed>.npz``) run until
 their production covers ``milestone`` tau_alpha (late-half estimate); the configuration
-then is measured as in the memory experiment (:func:`memory.measure_sample`): phi_J by
-quasi-static Hertz compression, bisected; compressed to phi_sj, the strain at which
-simple shear jams it (z_nr >= z_iso - 0.1, bisected) in both directions, Gamma_SJ = 0
-where phi_J <= phi_sj (jammed at rest). One configuration per chain, so the chains are
-the independent samples.
+kept there is then measured as in the memory experiment (:func:`memory.measure_sample`,
+relaxations by ``minimiser``): phi_J by quasi-static Hertz compression, bisected;
+compressed to phi_sj, the strain at which simple shear jams it (z_nr >= z_iso - 0.1,
+bisected) in both directions, Gamma_SJ = 0 where phi_J <= phi_sj (jammed at rest). The
+measurement is stored in the chain's milestone record, and a record measured by another
+minimiser is measured again. One configuration per chain, so the chains are the
+independent samples. Several processes share the work: a series' chains are advanced by
+the process that claims them, each measurement by the one that claims it
+(:func:`common.claim`).
 
 Conventions (fixed before any number): per phi_eq the mean over chains of phi_J and of
 Gamma_SJ (the mean of R and L per chain), standard errors by a bootstrap over chains
@@ -26,13 +30,15 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .common import Page, log, md_table, options
-from .equilibration import _key, advance, analyse, load_chain
+from .common import Page, claim, log, md_table, options
+from .equilibration import _key, advance, analyse, load_chain, save_chain
+from .memory import measure_sample
 
 TOP = dict(chains="chains_ecmc", n=None, phi_sj=0.880, phi_test=0.885, dphi=2e-3,
            dgamma=2e-3, n_bisect=6, equil_sweeps=20000, hours=24.0, workers=2,
            sampler="ecmc", sampler_options={}, milestone=2.0, n_boot=2000,
-           paper="Gamma_SJ grows with phi_eq above phi_eq,c", series=None)
+           paper="Gamma_SJ grows with phi_eq above phi_eq,c", series=None,
+           minimiser="host")
 SERIES = dict(phi_eq=None, seeds=None, chunk_sweeps=10000, max_sweeps=1e7)
 
 
@@ -43,7 +49,39 @@ def _namespace(cfg, e):
     return SimpleNamespace(**{k: cfg[k] for k in keys}, phi_eq=float(e["phi_eq"]),
                            n_tau=float(cfg["milestone"]), milestones=[cfg["milestone"]],
                            chunk_sweeps=int(e["chunk_sweeps"]), max_sweeps=e["max_sweeps"],
-                           gamma_sj=True, phi_j=True)
+                           gamma_sj=True, phi_j=False)  # measured here: measure()
+
+
+def _measured(cfg, r):
+    return (r is not None and np.isfinite(r["phi_J"])
+            and r.get("minimiser", "device") == cfg["minimiser"])
+
+
+def measure(cfg, where, folder, n, phi_eq, seed):
+    """Measure the configuration kept at the milestone of one chain (phi_J, Gamma_SJ R and
+    L) unless its record holds a measurement by ``cfg["minimiser"]``; stored in the
+    record. Returns the chain record (None if the chain has no file yet)."""
+    k = _key(cfg["milestone"])
+    d = load_chain(folder, n, phi_eq, seed)
+    if d is None or k not in d["milestones"] or _measured(cfg, d["milestones"][k]):
+        return d
+    with claim(where, f"phieq{phi_eq:g}_s{seed}") as mine:
+        if not mine:
+            log(f"phi_eq {phi_eq:g} seed {seed}: measured by another process, skipped")
+            return d
+        d = load_chain(folder, n, phi_eq, seed)  # as the claim found it
+        if _measured(cfg, d["milestones"][k]):
+            return d
+        pos = np.empty_like(d[f"state@{k}_s"])
+        pos[d[f"state@{k}_lab"]] = np.mod(d[f"state@{k}_s"], 1.0) * float(d["L"])
+        log(f"phi_eq {phi_eq:g} seed {seed}: measuring the configuration at {k} tau_alpha")
+        r = measure_sample(pos, d["D"], np.eye(2) * float(d["L"]), cfg["phi_sj"],
+                           cfg["phi_test"], cfg["dphi"], cfg["dgamma"], cfg["n_bisect"],
+                           cfg["minimiser"])
+        log(f"  {r}")
+        d["milestones"][k].update(r)
+        save_chain(folder, n, phi_eq, seed, d)
+    return d
 
 
 def sample_rows(cfg, e, recs):
@@ -52,7 +90,7 @@ def sample_rows(cfg, e, recs):
     out = []
     for s, d in sorted(recs.items()):
         r = None if d is None else d["milestones"].get(_key(cfg["milestone"]))
-        if r is None or not np.isfinite(r["phi_J"]):
+        if not _measured(cfg, r):
             continue
         out.append(dict(phi_eq=float(e["phi_eq"]), seed=s, sweeps=float(r["sweeps"]),
                         tau_alpha=float(analyse(d)[4]), phi_J=float(r["phi_J"]),
@@ -139,10 +177,15 @@ def run(cfg, where):
     for e in cfg["series"]:
         e = options(e, SERIES, f"config.toml [[series]] phi_eq = {e.get('phi_eq')}")
         a = _namespace(cfg, e)
-        if where.summarise_only:
-            recs = {s: load_chain(folder, n, a.phi_eq, s) for s in e["seeds"]}
+        if not where.summarise_only:
+            with claim(where, f"chains_phieq{a.phi_eq:g}") as mine:
+                if mine:
+                    advance(a, folder, n, e["seeds"], deadline)
+                else:
+                    log(f"phi_eq {a.phi_eq:g}: chains advanced by another process")
+            recs = {s: measure(cfg, where, folder, n, a.phi_eq, s) for s in e["seeds"]}
         else:
-            recs = advance(a, folder, n, e["seeds"], deadline)
+            recs = {s: load_chain(folder, n, a.phi_eq, s) for s in e["seeds"]}
         rows += sample_rows(cfg, e, recs)
     if not rows:
         raise SystemExit(f"phieq: no chain under {folder} has reached its milestone")

@@ -1,0 +1,113 @@
+"""phi_J by quasi-static compression: FIRE + damped Newton on the device vs the host
+trust-region minimiser, side by side in one process.
+
+    python benchmarks/bench_jamming.py [--seeds 301 302] [--phi-eq 0.8] [--n-bisect 6]
+
+Each configuration is the one a chain of the phi_eq series kept at 2 tau_alpha
+(``data/chains_ecmc/n1024_phi<phi_eq>_s<seed>.npz``, 2D N = 1024; the chain must have
+reached that milestone), compressed from phi_eq in steps of 2e-3 and bisected
+``--n-bisect`` times (:func:`jaxcomposite.protocols.jamming_density`) with
+``Context(minimiser="device")`` and ``Context(minimiser="host")``. The first call of each
+minimiser compiles on a small warm-up compression; the CPU seconds are those of the
+measured calls (one thread). Reported per configuration and minimiser: CPU seconds,
+relaxations, unconverged relaxations (the package's criterion), phi_J and its bracket,
+the pressure of the first jammed state. phi_J of the two may differ: the two minimisers
+take different paths to different minima near jamming. Writes results/jamming.json, .md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false "
+                      "intra_op_parallelism_threads=1")
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, os.path.join(ROOT, "reproductions"))
+
+import numpy as np  # noqa: E402
+
+from _common import log, md_table, write_results  # noqa: E402
+from _lib.equilibration import load_chain  # noqa: E402
+from jaxcomposite.mechanics import make_state  # noqa: E402
+from jaxcomposite.protocols import Context, jamming_density  # noqa: E402
+from jaxcomposite.protocols import _paths as pr  # noqa: E402
+
+
+def configuration(phi_eq, seed, n=1024, key="2"):
+    d = load_chain(__import__("pathlib").Path(ROOT) / "data" / "chains_ecmc", n, phi_eq, seed)
+    if d is None or f"state@{key}_s" not in d:
+        raise SystemExit(f"--seeds: chain {seed} at phi_eq {phi_eq} has no configuration "
+                         f"kept at {key} tau_alpha")
+    pos = np.empty_like(d[f"state@{key}_s"])
+    pos[d[f"state@{key}_lab"]] = np.mod(d[f"state@{key}_s"], 1.0) * float(d["L"])
+    return make_state(pos, d["D"], np.eye(2) * float(d["L"]))
+
+
+def one(state, minimiser, n_bisect):
+    calls = []
+    orig = pr.apply
+
+    def counted(s, nl, F, ctx):
+        out = orig(s, nl, F, ctx)
+        calls.append(bool(out[2].converged))
+        return out
+
+    pr.apply = counted
+    try:
+        c0 = time.thread_time()
+        jp = jamming_density(state, Context(minimiser=minimiser), dphi=2e-3, n_bisect=n_bisect)
+        cpu = time.thread_time() - c0
+    finally:
+        pr.apply = orig
+    p = float("nan")
+    if jp.jammed_state is not None:
+        p = float(pr._measure(jp.jammed_state, pr._pairs(jp.jammed_state, pr.init_pairs(
+            jp.jammed_state, Context())), with_G=False).pressure)
+    return dict(minimiser=minimiser, cpu_s=cpu, relaxations=len(calls),
+                unconverged=int(jp.unconverged), phi_J=float(jp.value),
+                bracket=[float(x) for x in jp.bracket], p_jammed=p)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[301, 302])
+    ap.add_argument("--phi-eq", type=float, default=0.8)
+    ap.add_argument("--n-bisect", type=int, default=6)
+    a = ap.parse_args()
+    states = {s: configuration(a.phi_eq, s) for s in a.seeds}
+    warm = states[a.seeds[0]]
+    for m in ("device", "host"):  # compile both on a short compression far from phi_J
+        pr.compress(warm, a.phi_eq + 4e-3, Context(minimiser=m))
+    rows = []
+    for s, st in states.items():
+        for m in ("device", "host"):
+            r = dict(seed=s, **one(st, m, a.n_bisect))
+            log(r)
+            rows.append(r)
+    for r in rows:
+        dev = next(x for x in rows if x["seed"] == r["seed"] and x["minimiser"] == "device")
+        r["cpu_ratio"] = dev["cpu_s"] / r["cpu_s"]
+        r["dphi_J"] = r["phi_J"] - dev["phi_J"]
+    load = os.getloadavg()[0]
+    md = [f"# phi_J by compression, device (FIRE + damped Newton) vs host (trust-region "
+          f"Newton) relaxations", "",
+          f"Command: `python benchmarks/bench_jamming.py --seeds {' '.join(map(str, a.seeds))}"
+          f" --phi-eq {a.phi_eq:g} --n-bisect {a.n_bisect}`. 2D N = 1024, the configurations "
+          f"the phi_eq = {a.phi_eq:g} chains kept at 2 tau_alpha, compressed from phi_eq in "
+          f"steps of 2e-3, {a.n_bisect} bisections; one thread, CPU seconds after "
+          f"compilation (2 shared cores, load {load:.1f} at the end).", "",
+          md_table(rows, [("seed", "chain"), ("minimiser", "minimiser"),
+                          ("cpu_s", "CPU s"), ("cpu_ratio", "device / this CPU"),
+                          ("relaxations", "relaxations"), ("unconverged", "unconverged"),
+                          ("phi_J", "phi_J"), ("dphi_J", "minus device's"),
+                          ("p_jammed", "p of the first jammed state")]), ""]
+    write_results("jamming", dict(rows=rows, seeds=a.seeds, phi_eq=a.phi_eq,
+                                  n_bisect=a.n_bisect, load=load), "\n".join(md), False)
+
+
+if __name__ == "__main__":
+    main()
