@@ -295,6 +295,19 @@ def test_phieq_measures_the_kept_configuration_once_per_minimiser(tmp_path, monk
                              {7: eq.load_chain(tmp_path, n, 0.8, 7)}) == []
 
 
+def test_phieq_compares_phi_j_with_sidecars(tmp_path):
+    """The cross-check line pairs rows with the sidecars of the same seed and milestone and
+    reports the mean and largest difference; nothing when no sidecar matches."""
+    from _lib import phieq
+
+    for s, pj in ((100, 0.8850), (101, 0.8860)):
+        (tmp_path / f"s{s}m2.json").write_text(json.dumps(dict(phi_J=pj)))
+    rows = [dict(seed=100, phi_J=0.8852), dict(seed=101, phi_J=0.8856), dict(seed=9, phi_J=0.8)]
+    line = phieq.compare_phi_j(rows, tmp_path, 2.0, "x")
+    assert "(2;" in line and "-0.00010 on average" in line and "up to 0.00040" in line
+    assert phieq.compare_phi_j(rows[2:], tmp_path, 2.0, "x") == ""
+
+
 def test_state_point_set_reads_its_own_phi_eq(monkeypatch):
     """A [[set]] with its own phi_eq / phi runs on those (its chains and liquids are the
     ones of that phi_eq); a set without them on the config's."""

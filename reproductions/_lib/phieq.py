@@ -25,6 +25,7 @@ no pair brackets it), with the same bootstrap for its SE and 95 % interval.
 
 from __future__ import annotations
 
+import json
 import time
 from types import SimpleNamespace
 
@@ -38,7 +39,7 @@ TOP = dict(chains="chains_ecmc", n=None, phi_sj=0.880, phi_test=0.885, dphi=2e-3
            dgamma=2e-3, n_bisect=6, equil_sweeps=20000, hours=24.0, workers=2,
            sampler="ecmc", sampler_options={}, milestone=2.0, n_boot=2000,
            paper="Gamma_SJ grows with phi_eq above phi_eq,c", series=None,
-           minimiser="host")
+           minimiser="host", compare=None)
 SERIES = dict(phi_eq=None, seeds=None, chunk_sweeps=10000, max_sweeps=1e7)
 
 
@@ -169,6 +170,25 @@ def figure(where, rows, table, crit, phi_sj):
     return path
 
 
+def compare_phi_j(rows, folder, milestone, label):
+    """phi_J of the same configurations measured elsewhere (``<folder>/s<seed>m<milestone>
+    .json`` sidecars with ``phi_J``, e.g. the power runs'): one line, or '' if none."""
+    pairs = []
+    for r in rows:
+        p = folder / f"s{r['seed']}m{milestone:g}.json"
+        if p.exists():
+            other = json.loads(p.read_text()).get("phi_J")
+            if other is not None and np.isfinite(other):
+                pairs.append((r["phi_J"], float(other)))
+    if not pairs:
+        return ""
+    dd = np.array([a - b for a, b in pairs])
+    return (f"The same configurations in `{label}` ({len(pairs)}; phi_J measured there "
+            f"with FIRE relaxations): phi_J here minus there {dd.mean():+.5f} on average (SE "
+            f"{dd.std(ddof=1) / np.sqrt(len(dd)) if len(dd) > 1 else float('nan'):.5f}), "
+            f"|difference| up to {np.abs(dd).max():.5f}.")
+
+
 def run(cfg, where):
     cfg = options(cfg, TOP, "config.toml")
     folder, n = where.data / cfg["chains"], int(cfg["n"])
@@ -197,5 +217,9 @@ def run(cfg, where):
           f"{crit['ci95'][1]:.4f}], {crit['n_finite']} of {crit['n_boot']} resamples "
           f"cross). The paper: {cfg['paper']}. N = {n}, {len(rows)} chains, one "
           f"configuration each at {cfg['milestone']:g} tau_alpha of production.", "",
-          md_table(table, COLS), "", f"![phi_eq series]({fig.relative_to(where.out)})", ""]
+          md_table(table, COLS), ""]
+    if cfg["compare"]:
+        md += [compare_phi_j(rows, where.data / cfg["compare"], cfg["milestone"],
+                             f"data/{cfg['compare']}"), ""]
+    md += [f"![phi_eq series]({fig.relative_to(where.out)})", ""]
     return Page("\n".join(md), dict(series=table, critical=crit, samples=rows), [fig])
