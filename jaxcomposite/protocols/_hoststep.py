@@ -5,11 +5,9 @@ training, the jamming bisections) are host loops over :func:`apply`; with
 ``minimiser="host"`` each step is relaxed by :class:`jaxcomposite.minimize.Minimiser`
 (trust-region Newton, sparse factorisation on the host: the path of the shear curves)
 instead of the jitted FIRE + damped-Newton :func:`jaxcomposite.minimize.relax_core`. On a
-CPU this is the faster path near jamming, where FIRE needs 1e4-2e5 iterations per step:
-compressing a 2D N = 1024 packing to 2e-4 above phi_J costs ~3 s of one core on the host
-against ~36 s of FIRE that stopped at its iteration cap (``python
-benchmarks/bench_jamming.py``). The minimum satisfies the same criterion
-(:mod:`jaxcomposite.minimize`).
+CPU this is the faster path near jamming, where FIRE needs 1e4-2e5 iterations per step
+(``python benchmarks/bench_jamming.py``: phi_J of the same configurations both ways). The
+minimum satisfies the same criterion (:mod:`jaxcomposite.minimize`).
 
 The step reports a :class:`jaxcomposite.minimize.RelaxInfo` like the device path:
 ``iterations`` counts FIRE iterations (the host's event descents and fallback),
