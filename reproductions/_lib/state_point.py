@@ -149,7 +149,8 @@ def _phi_j(s, where, tag, rec, info, annotate):
         log(f"{s['name']} {tag}: measuring phi_J")
         cell = np.eye(2) * float(rec["L"])
         r = measure_sample(positions(rec), np.asarray(rec["D"]), cell, None, float("inf"))
-        info = dict(info, phi_J=r["phi_J"], phi_J_bracket=r["phi_J_bracket"])
+        info = dict(info, phi_J=r["phi_J"], phi_J_bracket=r["phi_J_bracket"],
+                    phi_J_unconverged=r["unconverged"])
         res.mkdir(parents=True, exist_ok=True)
         info_path.write_text(json.dumps(info, indent=1) + "\n")
         log(f"  phi_J = {r['phi_J']:.5f} ({r['t_phiJ']:.0f} s)")
