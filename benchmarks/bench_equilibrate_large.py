@@ -10,7 +10,9 @@ late-half estimate of the equilibration reproduction), and from the whole produc
 ``old`` then continues the same chain for ``--old-sweeps`` sweeps (one time origin): its
 rate, and tau_alpha if F_s falls below 1/e within the run, else the lower bound
 tau_alpha > old sweeps with F_s at the end (the checkerboard kernel needs hours per
-tau_alpha here). One chain on one thread each: CPU seconds (``time.thread_time``) are what
+tau_alpha here). Where tau_alpha is out of reach of either run, the two are also compared
+at equal decorrelation: the CPU seconds each needs for F_s to fall to the lowest level
+both reach. One chain on one thread each: CPU seconds (``time.thread_time``) are what
 a free core gives; wall seconds depend on the load, recorded.
 
 The production is checkpointed to results/work/eq_large_<case>.npz after every ~60 s, and a
@@ -112,7 +114,31 @@ def old_run(case, D, L, w, seed, sweeps):
     tau = dg.tau_alpha_sweeps
     return dict(moves_per_s=dg.moves_per_second, moves_per_cpu_s=dg.moves_per_cpu_second,
                 sweeps_run=float(sweeps), tau=tau, fs_end=float(dg.fs[-1]),
-                lower_bound=bool(math.isnan(tau)), cpu_total=cpu)
+                lower_bound=bool(math.isnan(tau)), cpu_total=cpu,
+                fs_t=np.asarray(dg.sweeps).tolist(), fs=np.asarray(dg.fs).tolist())
+
+
+def first_below(t, fs, level):
+    """The first time F_s(t) falls to ``level`` (linear between records); nan if never."""
+    t, fs = np.asarray(t, float), np.asarray(fs, float)
+    k = np.nonzero(fs <= level)[0]
+    if not k.size or k[0] == 0:
+        return float("nan") if not k.size else float(t[0])
+    i = k[0]
+    return float(t[i - 1] + (t[i] - t[i - 1]) * (fs[i - 1] - level) / (fs[i - 1] - fs[i]))
+
+
+def equal_decorrelation(new, old, n):
+    """Where tau_alpha is out of reach: the lowest F_s level both runs reach (new: late
+    half, all origins; old: one origin), the sweeps each needs to fall to it and the CPU
+    seconds that makes (sweeps x N / moves per CPU second)."""
+    level = max(min(new["fs"]), min(old["fs"]))
+    out = dict(level=level)
+    for name, r in (("new", new), ("old", old)):
+        sw = first_below(r["fs_t"], r["fs"], level)
+        out[name] = dict(sweeps=sw, cpu_s=sw * n / r["moves_per_cpu_s"])
+    out["ratio_cpu"] = out["old"]["cpu_s"] / out["new"]["cpu_s"]
+    return out
 
 
 def main():
@@ -153,6 +179,7 @@ def main():
                                                        "sweeps_per_tau", "wall_s_per_tau",
                                                        "cpu_s_per_tau")})]
     ratio = old["cpu_s_per_tau"] / new["cpu_s_per_tau"]
+    eq = equal_decorrelation(new, old, n)
     md = "\n".join([
         f"# Seconds per tau_alpha, {c['d']}D N = {n}, phi_eq = {c['phi']}: event chains + "
         "swaps (new) vs the checkerboard kernel (old)", "",
@@ -173,11 +200,17 @@ def main():
         f"{old['fs_end']:.3f}; tau_alpha "
         + (f"> {old['sweeps_run']:.3g} sweeps (a lower bound: the old/new ratio below is "
            "one too)" if old["lower_bound"] else f"{old['tau']:.3g} sweeps") + ".",
-        f"- old / new, CPU seconds per tau_alpha: {bound}{ratio:.3g}.", ""])
+        f"- old / new, CPU seconds per tau_alpha: {bound}{ratio:.3g}.",
+        f"- equal decorrelation (the lowest F_s both runs reach, {eq['level']:.3f}): new "
+        f"{eq['new']['sweeps']:.3g} sweeps ({eq['new']['cpu_s']:.3g} CPU s), old "
+        f"{eq['old']['sweeps']:.3g} sweeps ({eq['old']['cpu_s']:.3g} CPU s); old / new "
+        f"{eq['ratio_cpu']:.3g} (old from one time origin, new averaged over the late "
+        "half's).", ""])
     write_results(f"equilibrate_large_{a.case}", dict(case=a.case, n=n, dim=c["d"],
                                                       phi_eq=c["phi"], seed=a.seed, old=old,
                                                       new=new, ratio_cpu=ratio,
-                                                      ratio_is_lower_bound=old["lower_bound"]),
+                                                      ratio_is_lower_bound=old["lower_bound"],
+                                                      equal_decorrelation=eq),
                   md, False)
 
 
