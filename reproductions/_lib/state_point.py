@@ -21,7 +21,9 @@ set does not change as its chain grows. The final estimate is the one of a chain
 >= ``final_after`` tau_alpha of production (the chain's own end, e.g. 4.5); a chain short of
 that gives no packings yet. ``only`` restricts a set to some tags. With ``phi_j = true``
 each packing's phi_J is measured from its liquid (quasi-static Hertz compression, bisected
-to 2e-3 / 64; ~3 min of one core at N = 1024) where its ``<tag>.json`` has none, written
+to 2e-3 / 64; ~12 min of one core at N = 1024 with FIRE relaxations, a few with
+``phi_j_minimiser = "host"``, :class:`jaxcomposite.protocols.Context`; the sidecar records
+which, and how many relaxations ended unconverged) where its ``<tag>.json`` has none, written
 there, given to the runs sheared after it and added to the runs already in its result file
 (:meth:`jaxcomposite.io.ResultStore.annotate`; a value a run holds is kept). Then the summary of
 :func:`stiffening.summarise` over the set's finished result files (an unfinished file is
@@ -48,7 +50,8 @@ from .memory import measure_sample
 
 SET = dict(name=None, title=None, n=None, seeds=None, results=None, packings="milestones",
            n_tau=2.0, spacing=1.0, spacing_tau="milestone", final_after=0.0, only=[], scan={},
-           order="seed", phi_j=False, packing_scan={}, phi_eq=0.0, phi=0.0)
+           order="seed", phi_j=False, phi_j_minimiser="device", packing_scan={}, phi_eq=0.0,
+           phi=0.0)
 TOP = dict(phi_eq=None, phi=None, chains="chains", liquids="liquids", scan=None, set=None)
 
 
@@ -148,9 +151,10 @@ def _phi_j(s, where, tag, rec, info, annotate):
     if not np.isfinite(float(info.get("phi_J", np.nan))):
         log(f"{s['name']} {tag}: measuring phi_J")
         cell = np.eye(2) * float(rec["L"])
-        r = measure_sample(positions(rec), np.asarray(rec["D"]), cell, None, float("inf"))
+        r = measure_sample(positions(rec), np.asarray(rec["D"]), cell, None, float("inf"),
+                           minimiser=s["phi_j_minimiser"])
         info = dict(info, phi_J=r["phi_J"], phi_J_bracket=r["phi_J_bracket"],
-                    phi_J_unconverged=r["unconverged"])
+                    phi_J_unconverged=r["unconverged"], phi_J_minimiser=s["phi_j_minimiser"])
         res.mkdir(parents=True, exist_ok=True)
         info_path.write_text(json.dumps(info, indent=1) + "\n")
         log(f"  phi_J = {r['phi_J']:.5f} ({r['t_phiJ']:.0f} s)")
