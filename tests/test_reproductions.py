@@ -249,6 +249,19 @@ def test_phieq_series_statistics_recover_a_synthetic_crossing():
     assert crit["ci95"][0] < 0.85 < crit["ci95"][1] and crit["n_finite"] == 400
     assert table[0]["jammed"] == "1.00" and table[-1]["jammed"] == "0.00"
     assert abs(table[2]["phi_J_se"] - 1e-4 / np.sqrt(12)) < 2e-5
+    # the trend over the phi_eq unjammed at rest on average (0.86, 0.88): slope 0.5 * 0.2
+    t = crit["trend"]
+    assert t["phi_eq"] == [0.86, 0.88] and t["grows"] and not t["shrinks"]
+    assert abs(t["slope"] - 0.1) < 0.02 and t["ci95"][0] > 0
+    assert "agrees with" in phieq._trend_md(t, "x")
+    flat = [dict(r, gamma_sj=0.01) for r in rows]  # no trend: slope 0, neither verdict
+    tf = phieq.summarise(flat, 0.880, 400)[1]["trend"]
+    assert tf["grows"] is False and tf["shrinks"] is False and tf["slope"] == 0.0
+    noisy = [dict(r, gamma_sj=0.01 + 1e-3 * rng.standard_normal()) for r in rows]
+    tn = phieq.summarise(noisy, 0.880, 400)[1]["trend"]
+    assert tn["ci95"][0] < 0 < tn["ci95"][1] and "does not resolve" in phieq._trend_md(tn, "x")
+    few = phieq.summarise([r for r in rows if r["phi_eq"] < 0.87], 0.880, 50)[1]["trend"]
+    assert few["grows"] is None and "undetermined" in phieq._trend_md(few, "x")
     assert np.isnan(phieq.crossing([0.8, 0.82], [0.87, 0.875], 0.880))
     assert phieq.crossing([0.8, 0.82], [0.87, 0.89], 0.880) == pytest.approx(0.81)
 

@@ -20,7 +20,10 @@ Conventions (fixed before any number): per phi_eq the mean over chains of phi_J 
 Gamma_SJ (the mean of R and L per chain), standard errors by a bootstrap over chains
 within each phi_eq (``n_boot`` resamples, seed 0); phi_eq,c is where the mean phi_J
 crosses phi_sj, linear in phi_eq between the two series points that bracket it (NaN where
-no pair brackets it), with the same bootstrap for its SE and 95 % interval.
+no pair brackets it), with the same bootstrap for its SE and 95 % interval. The trend of
+Gamma_SJ above phi_eq,c is the least-squares slope of the mean Gamma_SJ against phi_eq over
+the phi_eq whose mean phi_J exceeds phi_sj, bootstrapped alike; it agrees with the paper
+when its 95 % interval lies above 0 (:func:`trend`).
 """
 
 from __future__ import annotations
@@ -117,12 +120,13 @@ def summarise(rows, phi_sj, n_boot):
     by = {p: [r for r in rows if r["phi_eq"] == p] for p in phis}
     rng = np.random.default_rng(0)
     boots = {p: rng.integers(0, len(by[p]), size=(n_boot, len(by[p]))) for p in phis}
-    table, means_b = [], []
+    table, means_b, gammas_b = [], [], []
     for p in phis:
         pj = np.array([r["phi_J"] for r in by[p]])
         gs = np.array([r["gamma_sj"] for r in by[p]])
         bp, bg = pj[boots[p]].mean(1), gs[boots[p]].mean(1)
         means_b.append(bp)
+        gammas_b.append(bg)
         table.append(dict(phi_eq=p, chains=len(pj), phi_J=f"{pj.mean():.5f} +- {bp.std():.5f}",
                           gamma_sj=f"{gs.mean():.4f} +- {bg.std():.4f}",
                           jammed=f"{np.mean(pj <= phi_sj):.2f}",
@@ -135,7 +139,30 @@ def summarise(rows, phi_sj, n_boot):
     crit = dict(value=c, se=float(fin.std()) if fin.size else float("nan"),
                 ci95=[float(x) for x in np.percentile(fin, [2.5, 97.5])] if fin.size
                 else [float("nan")] * 2, n_finite=int(fin.size), n_boot=n_boot)
+    crit["trend"] = trend(phis, table, gammas_b, phi_sj)
     return table, crit
+
+
+def trend(phis, table, gammas_b, phi_sj):
+    """The trend of Gamma_SJ with phi_eq above phi_eq,c: the least-squares slope of the mean
+    Gamma_SJ against phi_eq over the phi_eq whose mean phi_J exceeds phi_sj (unjammed at
+    rest on average), its bootstrap SE and 95 % interval (the same resamples as phi_eq,c);
+    ``grows`` when that interval lies above 0. NaN (and ``grows`` None) with fewer than two
+    such phi_eq."""
+    k = [i for i, t in enumerate(table) if t["phi_J_mean"] > phi_sj]
+    out = dict(phi_eq=[phis[i] for i in k], slope=float("nan"), se=float("nan"),
+               ci95=[float("nan")] * 2, grows=None)
+    if len(k) < 2:
+        return out
+    x = np.array([phis[i] for i in k])
+    slope = np.polyfit(x, [table[i]["gamma_mean"] for i in k], 1)[0]
+    reps = np.polyfit(x, np.array([gammas_b[i] for i in k]), 1)[0]
+    tiny = 1e-12 * max(np.max(np.abs([gammas_b[i] for i in k])), 1e-300) / np.ptp(x)
+    slope, reps = (0.0 if abs(slope) < tiny else slope), np.where(np.abs(reps) < tiny, 0.0, reps)
+    lo, hi = np.percentile(reps, [2.5, 97.5])
+    out.update(slope=float(slope), se=float(reps.std()), ci95=[float(lo), float(hi)],
+               grows=bool(lo > 0), shrinks=bool(hi < 0))
+    return out
 
 
 COLS = [("phi_eq", "phi_eq"), ("chains", "chains"), ("tau", "tau_alpha (median, sweeps)"),
@@ -168,6 +195,17 @@ def figure(where, rows, table, crit, phi_sj):
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def _trend_md(t, paper):
+    if t["grows"] is None:
+        return (f"Trend of Gamma_SJ above phi_eq,c: undetermined (fewer than two phi_eq with "
+                f"mean phi_J above phi_sj: {t['phi_eq']}).")
+    verdict = ("agrees with" if t["grows"] else "contradicts" if t["shrinks"]
+               else "does not resolve (the interval holds 0)")
+    return (f"Trend of Gamma_SJ above phi_eq,c (phi_eq = {', '.join(f'{p:g}' for p in t['phi_eq'])}"
+            f"): dGamma_SJ/dphi_eq = {t['slope']:.3g} +- {t['se']:.2g} (95 % [{t['ci95'][0]:.3g}, "
+            f"{t['ci95'][1]:.3g}]): {verdict} the paper's statement ({paper}).")
 
 
 def compare_phi_j(rows, folder, milestone, label):
@@ -217,7 +255,7 @@ def run(cfg, where):
           f"{crit['ci95'][1]:.4f}], {crit['n_finite']} of {crit['n_boot']} resamples "
           f"cross). The paper: {cfg['paper']}. N = {n}, {len(rows)} chains, one "
           f"configuration each at {cfg['milestone']:g} tau_alpha of production.", "",
-          md_table(table, COLS), ""]
+          md_table(table, COLS), "", _trend_md(crit["trend"], cfg["paper"]), ""]
     if cfg["compare"]:
         md += [compare_phi_j(rows, where.data / cfg["compare"], cfg["milestone"],
                              f"data/{cfg['compare']}"), ""]
