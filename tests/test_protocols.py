@@ -9,7 +9,7 @@ compiles once; step sizes are coarse to keep the number of relaxations small.
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import PHI2
+from conftest import PHI2, response
 
 from jaxcomposite.mechanics import _cell as cl
 from jaxcomposite import protocols as pr
@@ -167,3 +167,24 @@ def test_non_convergence_is_reported(pack2d):
     assert c["iterations"][1] <= 5 and c["mean_force"][1] > 1e-10
     _, _, h = pr.compress(pack2d, PHI2 + 0.02, ctx, dphi_max=0.02)
     assert h["converged"].shape[0] >= 1 and not h["converged"].all()
+
+
+def test_host_minimiser_path_equals_device_path(cured2d):
+    """A protocol relaxed on the host minimiser (Context(minimiser="host")) reaches the same
+    minimum as on the device (FIRE + Newton) for a small strain path without events: the
+    same cell, energies and positions to the tolerance, every step converged (a cured
+    packing: springs and contacts; particles alone: tests/test_jamming.py)."""
+    state = cured2d
+    out = {}
+    for m in ("device", "host"):
+        s, _, conv = pr.pure_shear(state, 2e-3, pr.Context(minimiser=m), deps_max=1e-3)
+        out[m] = (s, conv)
+        assert conv.all() and len(conv) == 2
+    (a, _), (b, _) = out["device"], out["host"]
+    assert np.array_equal(np.asarray(a.cell), np.asarray(b.cell))
+    ea, eb = float(response(a, with_G=False).energy), float(response(b, with_G=False).energy)
+    assert eb == pytest.approx(ea, rel=1e-8)
+    cell = np.asarray(a.cell)
+    f = np.asarray(a.positions - b.positions) @ np.linalg.inv(cell).T
+    d = (f - np.round(f)) @ cell.T  # nearest periodic images
+    assert np.max(np.abs(d)) < 1e-6
