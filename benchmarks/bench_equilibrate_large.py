@@ -183,7 +183,8 @@ def main():
     md = "\n".join([
         f"# Seconds per tau_alpha, {c['d']}D N = {n}, phi_eq = {c['phi']}: event chains + "
         "swaps (new) vs the checkerboard kernel (old)", "",
-        f"Command: `python benchmarks/bench_equilibrate_large.py --case {a.case}` (run until "
+        f"Command: `python benchmarks/bench_equilibrate_large.py --case {a.case} "
+        f"--old-sweeps {a.old_sweeps:g}` (resumed with `--hours` until "
         f"{new['run_sweeps']:.3g} production sweeps of new; {os.cpu_count()} shared cores, "
         f"load {os.getloadavg()[0]:.1f} at the end). Seed {a.seed}; new grew its liquid in "
         f"{new['grow']['grow_sweeps']:.3g} sweeps ({new['grow']['wall']:.0f} s) and "
