@@ -8,8 +8,8 @@ Each configuration is the one a chain of the phi_eq series kept at 2 tau_alpha
 reached that milestone), compressed from phi_eq in steps of 2e-3 and bisected
 ``--n-bisect`` times (:func:`jaxcomposite.protocols.jamming_density`) with
 ``Context(minimiser="device")`` and ``Context(minimiser="host")``. The first call of each
-minimiser compiles on a small warm-up compression; the CPU seconds are those of the
-measured calls (one thread). Reported per configuration and minimiser: CPU seconds,
+minimiser compiles on a small warm-up compression; the CPU seconds (the process's, XLA on
+one thread) are those of the measured calls. Reported per configuration and minimiser: CPU seconds,
 relaxations, unconverged relaxations (the package's criterion), phi_J and its bracket,
 the pressure of the first jammed state. phi_J of the two may differ: the two minimisers
 take different paths to different minima near jamming. Writes results/jamming.json, .md.
@@ -22,6 +22,8 @@ import os
 import sys
 import time
 
+for _k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_k, "1")  # one core: host factorisations and XLA alike
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false "
                       "intra_op_parallelism_threads=1")
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -58,18 +60,39 @@ def one(state, minimiser, n_bisect):
 
     pr.apply = counted
     try:
-        c0 = time.thread_time()
+        c0, w0 = time.process_time(), time.perf_counter()
         jp = jamming_density(state, Context(minimiser=minimiser), dphi=2e-3, n_bisect=n_bisect)
-        cpu = time.thread_time() - c0
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     finally:
         pr.apply = orig
     p = float("nan")
     if jp.jammed_state is not None:
         p = float(pr._measure(jp.jammed_state, pr._pairs(jp.jammed_state, pr.init_pairs(
             jp.jammed_state, Context())), with_G=False).pressure)
-    return dict(minimiser=minimiser, cpu_s=cpu, relaxations=len(calls),
+    return dict(minimiser=minimiser, cpu_s=cpu, wall_s=wall, relaxations=len(calls),
                 unconverged=int(jp.unconverged), phi_J=float(jp.value),
                 bracket=[float(x) for x in jp.bracket], p_jammed=p)
+
+
+def render(payload):
+    """The Markdown page of a payload (results/jamming.json)."""
+    a = payload
+    shown = [dict(r, phi_J=f"{r['phi_J']:.5f}", dphi_J=f"{r['dphi_J']:+.5f}") for r in a["rows"]]
+    return "\n".join([
+        "# phi_J by compression, device (FIRE + damped Newton) vs host (trust-region Newton) "
+        "relaxations", "",
+        f"Command: `python benchmarks/bench_jamming.py --seeds {' '.join(map(str, a['seeds']))}"
+        f" --phi-eq {a['phi_eq']:g} --n-bisect {a['n_bisect']}`. 2D N = 1024, the "
+        f"configurations the phi_eq = {a['phi_eq']:g} chains kept at 2 tau_alpha, compressed "
+        f"from phi_eq in steps of 2e-3, {a['n_bisect']} bisections; XLA and the host "
+        f"factorisations on one thread, the process's CPU seconds after compilation (2 shared "
+        f"cores, load {a['load']:.1f} at the end: wall seconds are upper bounds). Unconverged: "
+        "relaxations that ended above the package's criterion (their states still classified).",
+        "", md_table(shown, [("seed", "chain"), ("minimiser", "minimiser"), ("cpu_s", "CPU s"),
+                             ("wall_s", "wall s"), ("cpu_ratio", "device / this CPU"),
+                             ("relaxations", "relaxations"), ("unconverged", "unconverged"),
+                             ("phi_J", "phi_J"), ("dphi_J", "minus device's"),
+                             ("p_jammed", "p of the first jammed state")]), ""])
 
 
 def main():
@@ -92,22 +115,18 @@ def main():
         dev = next(x for x in rows if x["seed"] == r["seed"] and x["minimiser"] == "device")
         r["cpu_ratio"] = dev["cpu_s"] / r["cpu_s"]
         r["dphi_J"] = r["phi_J"] - dev["phi_J"]
-    load = os.getloadavg()[0]
-    md = [f"# phi_J by compression, device (FIRE + damped Newton) vs host (trust-region "
-          f"Newton) relaxations", "",
-          f"Command: `python benchmarks/bench_jamming.py --seeds {' '.join(map(str, a.seeds))}"
-          f" --phi-eq {a.phi_eq:g} --n-bisect {a.n_bisect}`. 2D N = 1024, the configurations "
-          f"the phi_eq = {a.phi_eq:g} chains kept at 2 tau_alpha, compressed from phi_eq in "
-          f"steps of 2e-3, {a.n_bisect} bisections; one thread, CPU seconds after "
-          f"compilation (2 shared cores, load {load:.1f} at the end).", "",
-          md_table(rows, [("seed", "chain"), ("minimiser", "minimiser"),
-                          ("cpu_s", "CPU s"), ("cpu_ratio", "device / this CPU"),
-                          ("relaxations", "relaxations"), ("unconverged", "unconverged"),
-                          ("phi_J", "phi_J"), ("dphi_J", "minus device's"),
-                          ("p_jammed", "p of the first jammed state")]), ""]
-    write_results("jamming", dict(rows=rows, seeds=a.seeds, phi_eq=a.phi_eq,
-                                  n_bisect=a.n_bisect, load=load), "\n".join(md), False)
+    payload = dict(rows=rows, seeds=a.seeds, phi_eq=a.phi_eq, n_bisect=a.n_bisect,
+                   load=os.getloadavg()[0])
+    write_results("jamming", payload, render(payload), False)
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["--render"]:  # the page again from results/jamming.json
+        import json
+
+        from _common import RESULTS
+
+        p = json.loads((RESULTS / "jamming.json").read_text())
+        (RESULTS / "jamming.md").write_text(render(p) + "\n")
+    else:
+        main()
