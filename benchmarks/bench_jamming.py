@@ -21,6 +21,7 @@ import argparse
 import os
 import sys
 import time
+from pathlib import Path
 
 for _k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_k, "1")  # one core: host factorisations and XLA alike
@@ -33,43 +34,32 @@ sys.path.insert(0, os.path.join(ROOT, "reproductions"))
 import numpy as np  # noqa: E402
 
 from _common import log, md_table, write_results  # noqa: E402
-from _lib.equilibration import load_chain  # noqa: E402
+from _lib.equilibration import load_chain, positions  # noqa: E402
 from jaxcomposite.mechanics import make_state  # noqa: E402
 from jaxcomposite.protocols import Context, jamming_density  # noqa: E402
 from jaxcomposite.protocols import _paths as pr  # noqa: E402
 
 
-def configuration(phi_eq, seed, n=1024, key="2"):
-    d = load_chain(__import__("pathlib").Path(ROOT) / "data" / "chains_ecmc", n, phi_eq, seed)
-    if d is None or f"state@{key}_s" not in d:
+def configuration(phi_eq, seed, n=1024, milestone=2.0):
+    d = load_chain(Path(ROOT) / "data" / "chains_ecmc", n, phi_eq, seed)
+    if d is None or f"state@{milestone:g}_s" not in d:
         raise SystemExit(f"--seeds: chain {seed} at phi_eq {phi_eq} has no configuration "
-                         f"kept at {key} tau_alpha")
-    pos = np.empty_like(d[f"state@{key}_s"])
-    pos[d[f"state@{key}_lab"]] = np.mod(d[f"state@{key}_s"], 1.0) * float(d["L"])
-    return make_state(pos, d["D"], np.eye(2) * float(d["L"]))
+                         f"kept at {milestone:g} tau_alpha")
+    return make_state(positions(d, milestone), d["D"], np.eye(2) * float(d["L"]))
 
 
 def one(state, minimiser, n_bisect):
-    calls = []
-    orig = pr.apply
-
-    def counted(s, nl, F, ctx):
-        out = orig(s, nl, F, ctx)
-        calls.append(bool(out[2].converged))
-        return out
-
-    pr.apply = counted
-    try:
-        c0, w0 = time.process_time(), time.perf_counter()
-        jp = jamming_density(state, Context(minimiser=minimiser), dphi=2e-3, n_bisect=n_bisect)
-        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-    finally:
-        pr.apply = orig
+    c0, w0 = time.process_time(), time.perf_counter()
+    jp = jamming_density(state, Context(minimiser=minimiser), dphi=2e-3, n_bisect=n_bisect)
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    bisected = np.isfinite(jp.value) and jp.bracket[0] != jp.bracket[1]
+    # the start, the march, the bisection
+    relaxations = 1 + len(jp.history["converged"]) + (n_bisect if bisected else 0)
     p = float("nan")
     if jp.jammed_state is not None:
         p = float(pr._measure(jp.jammed_state, pr._pairs(jp.jammed_state, pr.init_pairs(
             jp.jammed_state, Context())), with_G=False).pressure)
-    return dict(minimiser=minimiser, cpu_s=cpu, wall_s=wall, relaxations=len(calls),
+    return dict(minimiser=minimiser, cpu_s=cpu, wall_s=wall, relaxations=relaxations,
                 unconverged=int(jp.unconverged), phi_J=float(jp.value),
                 bracket=[float(x) for x in jp.bracket], p_jammed=p)
 

@@ -120,9 +120,13 @@ def analyse(d):
             tau_alpha_from_fs(lags[:len(fs_late)], fs_late), fs0, tau_alpha_from_fs(lags, fs0))
 
 
-def positions(d):
-    pos = np.empty_like(d["s"])
-    pos[d["lab"]] = np.mod(d["s"], 1.0) * float(d["L"])
+def positions(d, milestone=None):
+    """Cartesian positions (N, 2) of a chain record: its current configuration, or the one
+    it kept at ``milestone`` (``state@<m>_s`` / ``state@<m>_lab``)."""
+    k = "" if milestone is None else f"state@{_key(milestone)}_"
+    s, lab = d[f"{k}s"], d[f"{k}lab"]
+    pos = np.empty_like(s)
+    pos[lab] = np.mod(s, 1.0) * float(d["L"])
     return pos
 
 

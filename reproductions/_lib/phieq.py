@@ -35,7 +35,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .common import Page, claim, log, md_table, options
-from .equilibration import _key, advance, analyse, load_chain, save_chain
+from .equilibration import _key, advance, analyse, load_chain, positions, save_chain
 from .memory import measure_sample
 
 TOP = dict(chains="chains_ecmc", n=None, phi_sj=0.880, phi_test=0.885, dphi=2e-3,
@@ -76,8 +76,7 @@ def measure(cfg, where, folder, n, phi_eq, seed):
         d = load_chain(folder, n, phi_eq, seed)  # as the claim found it
         if _measured(cfg, d["milestones"][k]):
             return d
-        pos = np.empty_like(d[f"state@{k}_s"])
-        pos[d[f"state@{k}_lab"]] = np.mod(d[f"state@{k}_s"], 1.0) * float(d["L"])
+        pos = positions(d, cfg["milestone"])
         log(f"phi_eq {phi_eq:g} seed {seed}: measuring the configuration at {k} tau_alpha")
         r = measure_sample(pos, d["D"], np.eye(2) * float(d["L"]), cfg["phi_sj"],
                            cfg["phi_test"], cfg["dphi"], cfg["dgamma"], cfg["n_bisect"],
